@@ -1,0 +1,131 @@
+"""Actor configuration as plain data, and the named presets of the LISAN paper.
+
+An `ActorConfig` fully describes an actor network: the training code builds a torch module from it,
+the exporter reads it to quantize, and it travels in every checkpoint as a plain dict.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from .errors import LisanError
+
+CODINGS = ("pop", "pop-det", "pop-poisson", "pop-uniform")
+RESETS = ("hard", "soft")
+LATERALS = ("none", "full", "band")
+ARCHITECTURES = ("spiking", "dan")
+
+
+@dataclass(frozen=True)
+class ActorConfig:
+    """Everything that defines an actor. Field names double as `lisan-train` flags (`--voltage-decay`).
+
+    `obs_dim`, `act_dim` and `act_limit` are filled in from the environment.
+    """
+
+    preset: str = "lisan"
+    architecture: str = "spiking"  # "spiking" (population-coded SNN) or "dan" (deep MLP actor)
+    hidden: tuple[int, ...] = (256, 256)
+    # population coding
+    encoder_pop: int = 10
+    decoder_pop: int = 10
+    coding: str = "pop-det"
+    mean_range: tuple[float, float] = (-3.0, 3.0)
+    std_init: float = math.sqrt(0.15)
+    encoder_threshold: float = 0.999
+    # spiking neurons
+    timesteps: int = 5
+    threshold: float = 0.5
+    current_decay: float = 0.5
+    voltage_decay: float = 0.5
+    reset: str = "soft"
+    lateral: str = "full"
+    lateral_k: int = 8  # neighbours per neuron for the `band` topology
+    lateral_init_std: float = 0.05
+    surrogate_window: float = 0.5
+    # observation normalisation (running z-score, clipped)
+    obs_norm: bool = True
+    obs_clip: float = 3.0
+    # filled in from the environment
+    obs_dim: int = 0
+    act_dim: int = 0
+    act_limit: float = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        object.__setattr__(self, "mean_range", tuple(float(m) for m in self.mean_range))
+        checks = [
+            (self.architecture in ARCHITECTURES, f"architecture must be one of {ARCHITECTURES}"),
+            (self.coding in CODINGS, f"coding must be one of {', '.join(CODINGS)}"),
+            (self.reset in RESETS, f"reset must be one of {', '.join(RESETS)}"),
+            (self.lateral in LATERALS, f"lateral must be one of {', '.join(LATERALS)}"),
+            (len(self.hidden) >= 1 and min(self.hidden) > 0, "hidden needs at least one positive layer size"),
+            (self.timesteps >= 1, "timesteps must be at least 1"),
+            (self.encoder_pop >= 1 and self.decoder_pop >= 1, "populations must have at least one neuron"),
+            (0.0 <= self.current_decay <= 1.0 and 0.0 <= self.voltage_decay <= 1.0, "decays must lie in [0, 1]"),
+            (self.threshold > 0 and self.encoder_threshold > 0, "thresholds must be positive"),
+            (self.std_init > 0, "std_init must be positive"),
+            (self.lateral_k >= 2 and self.lateral_k % 2 == 0, "lateral_k must be an even number >= 2"),
+            (self.act_limit > 0, "act_limit must be positive"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise LisanError(f"invalid actor configuration: {message}")
+        if self.lateral == "band":
+            too_small = [n for n in (*self.hidden, self.out_pop_dim if self.act_dim else 0) if 0 < n <= self.lateral_k]
+            if too_small:
+                raise LisanError(f"invalid actor configuration: lateral_k={self.lateral_k} needs layers larger than k")
+
+    @property
+    def in_pop_dim(self) -> int:
+        return self.obs_dim * self.encoder_pop
+
+    @property
+    def out_pop_dim(self) -> int:
+        return self.act_dim * self.decoder_pop
+
+    @property
+    def spiking_sizes(self) -> tuple[int, ...]:
+        """Sizes of the spiking layers: the hidden layers, then the output population."""
+        return (*self.hidden, self.out_pop_dim)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        d["mean_range"] = list(self.mean_range)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ActorConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise LisanError(f"unknown actor configuration fields: {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+    def replace(self, **changes) -> "ActorConfig":
+        return dataclasses.replace(self, **changes)
+
+
+# Paper defaults (LISAN, Table 1): Vth 0.5, a 0.5, b 0.5, T 5, populations 10, hidden 256-256.
+_SPIKING = dict(architecture="spiking", coding="pop-det", threshold=0.5, current_decay=0.5, voltage_decay=0.5)
+PRESETS: dict[str, dict] = {
+    "dan": dict(architecture="dan", lateral="none", reset="hard"),
+    "popsan": dict(_SPIKING, reset="hard", lateral="none"),
+    "popsan-sr": dict(_SPIKING, reset="soft", lateral="none"),
+    "popsan-li": dict(_SPIKING, reset="hard", lateral="full"),
+    "lisan": dict(_SPIKING, reset="soft", lateral="full"),
+    # The constants of PopSAN's public code (combra-lab/pop-spiking-deep-rl): voltage decay 0.75.
+    "popsan-ref": dict(_SPIKING, reset="hard", lateral="none", voltage_decay=0.75),
+}
+
+
+def preset_config(name: str, **overrides) -> ActorConfig:
+    """The configuration of preset `name`, with any field overridden."""
+    if name not in PRESETS:
+        raise LisanError(f"unknown preset {name!r}: choose one of {', '.join(PRESETS)}")
+    fields = dict(PRESETS[name], preset=name)
+    fields.update({k: v for k, v in overrides.items() if v is not None})
+    return ActorConfig(**fields)

@@ -1,0 +1,37 @@
+"""Environment names: short names for the MuJoCo tasks of the paper, full Gymnasium ids as they are."""
+
+from __future__ import annotations
+
+from .errors import LisanError
+
+SHORT_NAMES = {
+    "hopper": "Hopper-v5",
+    "halfcheetah": "HalfCheetah-v5",
+    "walker2d": "Walker2d-v5",
+    "ant": "Ant-v5",
+}
+
+
+def resolve_env_id(name: str) -> str:
+    """Map a short name (`hopper`) or a registered Gymnasium id (`Hopper-v5`) to a Gymnasium id."""
+    import gymnasium as gym
+
+    if name.lower() in SHORT_NAMES:
+        return SHORT_NAMES[name.lower()]
+    if name in gym.registry:
+        return name
+    choices = ", ".join(SHORT_NAMES)
+    raise LisanError(f"unknown environment {name!r}: use one of {choices} or a Gymnasium id such as Hopper-v5")
+
+
+def make_env(name: str, seed: int | None = None, max_episode_steps: int | None = None):
+    """Create the environment; with `seed`, its first reset and its action space are seeded."""
+    import gymnasium as gym
+
+    env_id = resolve_env_id(name)
+    kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+    env = gym.make(env_id, **kwargs)
+    if seed is not None:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+    return env

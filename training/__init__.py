@@ -1,0 +1,1 @@
+"""Training of LISAN actors and the paper's baselines with TD3 (PyTorch)."""

@@ -1,0 +1,88 @@
+"""Actors built from an `ActorConfig`: the population-coded spiking actor and the deep (DAN) actor.
+
+Both take raw observations: `forward(obs) = policy(obs_norm(obs))`. TD3 calls `obs_norm` and `policy`
+separately so that the critics see the same normalised observations and target networks share the
+live statistics.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from lisan_deploy.config import ActorConfig
+
+from .decoder import PopulationDecoder
+from .encoders import PopulationEncoder
+from .neurons import NeuronParams, SpikingLayer
+from .normalizer import RunningNorm
+
+
+def neuron_params(cfg: ActorConfig) -> NeuronParams:
+    return NeuronParams(cfg.current_decay, cfg.voltage_decay, cfg.threshold, cfg.surrogate_window, cfg.reset)
+
+
+class SpikingActor(nn.Module):
+    """Population encoder -> spiking hidden layers -> output population -> population decoder."""
+
+    def __init__(self, cfg: ActorConfig):
+        super().__init__()
+        self.config = cfg
+        self.obs_norm = RunningNorm(cfg.obs_dim, cfg.obs_clip, cfg.obs_norm)
+        self.encoder = PopulationEncoder(cfg.obs_dim, cfg.encoder_pop, cfg.coding, cfg.timesteps,
+                                         cfg.encoder_threshold, cfg.mean_range, cfg.std_init)
+        sizes = (cfg.in_pop_dim, *cfg.spiking_sizes)
+        params = neuron_params(cfg)
+        self.layers = nn.ModuleList(
+            SpikingLayer(m, n, params, cfg.lateral, cfg.lateral_k, cfg.lateral_init_std)
+            for m, n in zip(sizes[:-1], sizes[1:])
+        )
+        self.decoder = PopulationDecoder(cfg.act_dim, cfg.decoder_pop, cfg.act_limit)
+
+    def policy(self, obs_normed: torch.Tensor) -> torch.Tensor:
+        x = self.encoder(obs_normed)
+        for layer in self.layers:
+            x = layer(x)
+        return self.decoder(x)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.policy(self.obs_norm(obs))
+
+    @torch.no_grad()
+    def trace(self, obs: torch.Tensor) -> dict:
+        """Every stage of one inference: encoder output, per-layer spikes and voltages (T, B, N), action."""
+        x = self.encoder(self.obs_norm(obs))
+        out = {"encoder": x, "spikes": [], "volts": []}
+        for layer in self.layers:
+            x, v = layer.trace(x)
+            out["spikes"].append(x)
+            out["volts"].append(v)
+        out["action"] = self.decoder(x)
+        return out
+
+
+class DeepActor(nn.Module):
+    """DAN: an MLP (hidden sizes, relu) with a tanh output times the action limit."""
+
+    def __init__(self, cfg: ActorConfig):
+        super().__init__()
+        self.config = cfg
+        self.obs_norm = RunningNorm(cfg.obs_dim, cfg.obs_clip, cfg.obs_norm)
+        sizes = (cfg.obs_dim, *cfg.hidden)
+        layers: list[nn.Module] = []
+        for m, n in zip(sizes[:-1], sizes[1:]):
+            layers += [nn.Linear(m, n), nn.ReLU()]
+        layers.append(nn.Linear(sizes[-1], cfg.act_dim))
+        self.net = nn.Sequential(*layers)
+
+    def policy(self, obs_normed: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(obs_normed)) * self.config.act_limit
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.policy(self.obs_norm(obs))
+
+
+def build_actor(cfg: ActorConfig) -> nn.Module:
+    if cfg.obs_dim <= 0 or cfg.act_dim <= 0:
+        raise ValueError("the actor configuration needs obs_dim and act_dim (from the environment)")
+    return DeepActor(cfg) if cfg.architecture == "dan" else SpikingActor(cfg)

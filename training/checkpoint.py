@@ -1,0 +1,89 @@
+"""Actor checkpoints: one plain-data file per save, loadable with `torch.load(path, weights_only=True)`.
+
+Layout (format "lisan-actor", version 1):
+
+    format, version      "lisan-actor", 1
+    config               ActorConfig.to_dict(): the full actor configuration as plain data
+    state_dict           the actor's tensors, observation statistics included
+                         (obs_norm.mean, obs_norm.var, obs_norm.count, float64)
+    env_id, step, seed   the Gymnasium id trained on, the training step of this save, the run's seed
+    eval_return          the mean evaluation return at this save (NaN if none)
+    toolkit_version      lisan_deploy.__version__
+
+Never a pickled class: a loader rebuilds the actor from `config` and loads `state_dict` into it.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import torch
+
+from lisan_deploy import __version__
+from lisan_deploy.atomic import atomic_path
+from lisan_deploy.config import ActorConfig
+from lisan_deploy.errors import LisanError
+
+from .actor import build_actor
+
+FORMAT = "lisan-actor"
+VERSION = 1
+
+
+def actor_checkpoint(actor: torch.nn.Module, env_id: str, step: int, seed: int,
+                     eval_return: float = math.nan) -> dict:
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "config": actor.config.to_dict(),
+        "state_dict": {k: v.detach().clone() for k, v in actor.state_dict().items()},
+        "env_id": env_id,
+        "step": int(step),
+        "seed": int(seed),
+        "eval_return": float(eval_return),
+        "toolkit_version": __version__,
+    }
+
+
+def save_torch_atomic(obj: dict, path: str | Path) -> None:
+    """torch.save into a temporary file that replaces `path` only once complete."""
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
+
+
+def load_torch_file(path: str | Path, what: str = "checkpoint") -> dict:
+    """torch.load with weights_only=True; any failure becomes a one-line LisanError."""
+    path = Path(path)
+    if not path.is_file():
+        raise LisanError(f"{what} not found: {path}")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a bad file: report them all the same way
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise LisanError(f"{path}: not a readable {what} ({first[:120]})") from None
+    if not isinstance(obj, dict):
+        raise LisanError(f"{path}: not a lisan-deploy {what} (a {type(obj).__name__}, not a dict)")
+    return obj
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    ckpt = load_torch_file(path)
+    if ckpt.get("format") != FORMAT:
+        hint = " (a PopSAN state dict? convert it with lisan-import)" if "snn.hidden_layers.0.weight" in ckpt else ""
+        raise LisanError(f"{path}: not a lisan-deploy actor checkpoint{hint}")
+    if ckpt.get("version") != VERSION:
+        raise LisanError(f"{path}: checkpoint version {ckpt.get('version')} is not supported (expected {VERSION})")
+    return ckpt
+
+
+def load_actor(path: str | Path) -> tuple[torch.nn.Module, dict]:
+    """Rebuild the actor of a checkpoint; returns (actor in eval mode, checkpoint dict)."""
+    ckpt = load_checkpoint(path)
+    cfg = ActorConfig.from_dict(ckpt["config"])
+    actor = build_actor(cfg)
+    try:
+        actor.load_state_dict(ckpt["state_dict"])
+    except RuntimeError as exc:
+        raise LisanError(f"{path}: weights do not match the configuration ({str(exc).splitlines()[0][:120]})") from None
+    return actor.eval(), ckpt

@@ -1,0 +1,63 @@
+"""Population encoder: Gaussian receptive fields and the four input codings.
+
+For observation dimension i and receptive field k (K per dimension), with learnable mean mu_ik and
+standard deviation sigma_ik, the stimulation is
+
+    A_ik = exp(-(x_i - mu_ik)^2 / (2 sigma_ik^2))           in (0, 1]
+
+and over T timesteps t = 1..T the codings produce the encoder output E_ik(t):
+
+- `pop`:         E(t) = A                                   (graded current, no spikes)
+- `pop-det`:     u(t) = u(t-1) + A;  E(t) = [u(t) > theta];  u(t) <- u(t) - theta E(t)     (u(0) = 0)
+- `pop-poisson`: E(t) ~ Bernoulli(A), independently at every timestep
+- `pop-uniform`: as `pop-det`, but u(0) ~ Uniform(0, theta) drawn per neuron and inference: the
+                 deterministic integrate-and-fire neuron with a uniformly random phase. Its expected spike
+                 count over T steps is exactly T A / theta (pop-det's is floor(T A / theta), biased low),
+                 so it is the unbiased "uniform" counterpart of the deterministic coding.
+
+theta is the encoder threshold (0.999 in PopSAN). Spikes pass gradients straight through (dE/du = 1,
+dE/dA = 1 for Poisson), as in PopSAN's code. The output is time-major: (T, batch, obs_dim * K).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .surrogate import BernoulliST, ThresholdST
+
+
+class PopulationEncoder(nn.Module):
+    def __init__(self, obs_dim: int, pop: int, coding: str, timesteps: int, threshold: float = 0.999,
+                 mean_range: tuple[float, float] = (-3.0, 3.0), std_init: float = 0.15 ** 0.5):
+        super().__init__()
+        lo, hi = mean_range
+        means = torch.linspace(lo, hi, pop) if pop > 1 else torch.zeros(1)
+        # Shapes (1, obs_dim, pop) as in PopSAN's code, so that its checkpoints map key for key.
+        self.mean = nn.Parameter(means.repeat(obs_dim, 1).unsqueeze(0).clone())
+        self.std = nn.Parameter(torch.full((1, obs_dim, pop), float(std_init)))
+        self.obs_dim, self.pop, self.coding = obs_dim, pop, coding
+        self.timesteps, self.threshold = timesteps, threshold
+
+    def stimulation(self, obs: torch.Tensor) -> torch.Tensor:
+        """A = exp(-(x - mu)^2 / (2 sigma^2)), shape (batch, obs_dim * pop)."""
+        a = torch.exp(-0.5 * (obs.unsqueeze(-1) - self.mean).pow(2) / self.std.pow(2))
+        return a.reshape(obs.shape[0], self.obs_dim * self.pop)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        a = self.stimulation(obs)
+        T = self.timesteps
+        if self.coding == "pop":
+            return a.unsqueeze(0).expand(T, *a.shape)
+        if self.coding == "pop-poisson":
+            return torch.stack([BernoulliST.apply(a) for _ in range(T)])
+        u = torch.zeros_like(a)
+        if self.coding == "pop-uniform":
+            u = torch.rand_like(a) * self.threshold
+        spikes = []
+        for _ in range(T):
+            u = u + a
+            s = ThresholdST.apply(u, self.threshold)
+            u = u - s * self.threshold
+            spikes.append(s)
+        return torch.stack(spikes)

@@ -1,0 +1,53 @@
+"""Evaluation as in the paper: the mean return of deterministic episodes (no exploration noise).
+
+Episode i of an evaluation starts from `env.reset(seed=seed + i)`, so every evaluation of a run sees
+the same initial states and none of them overlaps the training environment's seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass
+class EvalResult:
+    returns: np.ndarray
+    lengths: np.ndarray
+
+    @property
+    def mean(self) -> float:
+        return float(self.returns.mean())
+
+    @property
+    def std(self) -> float:
+        return float(self.returns.std())
+
+
+@torch.no_grad()
+def run_episode(policy, env, seed: int, max_steps: int) -> tuple[float, int]:
+    """One episode of `policy` (numpy obs -> numpy action) from `env.reset(seed=seed)`."""
+    obs, _ = env.reset(seed=seed)
+    total, steps = 0.0, 0
+    while steps < max_steps:
+        obs, reward, terminated, truncated, _ = env.step(policy(obs))
+        total += float(reward)
+        steps += 1
+        if terminated or truncated:
+            break
+    return total, steps
+
+
+def torch_policy(actor: torch.nn.Module):
+    """Wrap an actor as numpy obs -> numpy action at batch 1."""
+    def act(obs: np.ndarray) -> np.ndarray:
+        return actor(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))[0].numpy()
+    return act
+
+
+def evaluate(actor: torch.nn.Module, env, episodes: int, seed: int, max_steps: int = 1000) -> EvalResult:
+    policy = torch_policy(actor)
+    results = [run_episode(policy, env, seed + i, max_steps) for i in range(episodes)]
+    return EvalResult(np.array([r for r, _ in results]), np.array([n for _, n in results]))

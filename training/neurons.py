@@ -1,0 +1,169 @@
+"""Spiking layers: current-based LIF with hard or soft reset and optional lateral interactions.
+
+For a layer of N neurons with feedforward weights W (N x M), bias b, lateral weights W_N (N x N, zero
+diagonal, `full` or `band` topology), current decay a, voltage decay beta, threshold Vth and input
+spikes x(t) from the layer below *at the same timestep* (as in PopSAN's code), for t = 1..T:
+
+    I(t) = a I(t-1) + W x(t) + b                                       (eq. 3)
+    hard reset (PopSAN, eq. 4):  V(t) = beta V(t-1) (1 - O(t-1)) + I(t)
+    soft reset (eq. 7):          V(t) = beta (V(t-1) - Vth O(t-1)) + I(t)
+    lateral (eq. 8), either reset:  V(t) += W_N O(t-1)
+    O(t) = [V(t) > Vth]                                                (eq. 5)
+
+with I(0) = V(0) = O(0) = 0 at every inference. The backward pass uses the rectangular surrogate
+dO/dV = [|V - Vth| < window] (eq. 9); gradients also flow through the reset and lateral terms.
+
+Speed: the feedforward input of all T timesteps is one matrix product, (T*B, M) x (M, N), and the
+recurrence over T runs in a hand-written autograd function (forward and backward in closed form), so
+autograd records a handful of nodes per layer rather than several per timestep.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .surrogate import surrogate
+
+
+@dataclass(frozen=True)
+class NeuronParams:
+    current_decay: float
+    voltage_decay: float
+    threshold: float
+    window: float
+    reset: str  # "hard" or "soft"
+
+
+def lateral_mask(n: int, topology: str, k: int = 8) -> torch.Tensor:
+    """Which lateral synapses exist: mask[i, j] = 1 if neuron j feeds neuron i.
+
+    `full`: every other neuron of the layer (no self connection).
+    `band`: the k nearest neighbours on a ring, k/2 on each side, so every neuron has exactly k.
+    """
+    idx = torch.arange(n)
+    if topology == "full":
+        return (idx[:, None] != idx[None, :]).float()
+    if topology == "band":
+        d = (idx[:, None] - idx[None, :]).remainder(n)
+        ring = torch.minimum(d, n - d)
+        return ((ring >= 1) & (ring <= k // 2)).float()
+    raise ValueError(f"unknown lateral topology {topology!r}")
+
+
+def run_dynamics(feedforward: torch.Tensor, lateral: torch.Tensor | None, p: NeuronParams):
+    """Run the recurrence on precomputed feedforward input W x(t) + b of shape (T, B, N).
+
+    Returns spikes O and voltages V, both (T, B, N). No autograd: `SpikingRecurrence` wraps it.
+    Every step writes into preallocated buffers: at these sizes the cost is the number of tensor
+    operations, not arithmetic.
+    """
+    T, B, N = feedforward.shape
+    a, beta, vth = p.current_decay, p.voltage_decay, p.threshold
+    spikes = feedforward.new_empty(T, B, N)
+    volts = feedforward.new_empty(T, B, N)
+    c = feedforward[0].clone()
+    lat_t = None if lateral is None else lateral.t()
+    for t in range(T):
+        v = volts[t]
+        if t == 0:
+            v.copy_(c)  # V(0) = O(0) = 0
+        else:
+            c.mul_(a).add_(feedforward[t])
+            if p.reset == "hard":
+                torch.mul(volts[t - 1], beta, out=v).mul_(1.0 - spikes[t - 1]).add_(c)
+            else:
+                torch.sub(volts[t - 1], spikes[t - 1], alpha=vth, out=v).mul_(beta).add_(c)
+            if lat_t is not None:
+                v.addmm_(spikes[t - 1], lat_t)
+        torch.gt(v, vth, out=spikes[t])
+    return spikes, volts
+
+
+class SpikingRecurrence(torch.autograd.Function):
+    """O = recurrence(F, W_N) with the closed-form backward of the equations in this module's docstring."""
+
+    @staticmethod
+    def forward(ctx, feedforward, lateral, p: NeuronParams):
+        with torch.no_grad():
+            spikes, volts = run_dynamics(feedforward, lateral, p)
+        ctx.save_for_backward(spikes, volts, lateral if lateral is not None else torch.empty(0))
+        ctx.p, ctx.has_lateral = p, lateral is not None
+        return spikes
+
+    @staticmethod
+    def backward(ctx, grad_spikes):
+        spikes, volts, lateral = ctx.saved_tensors
+        p = ctx.p
+        a, beta, vth = p.current_decay, p.voltage_decay, p.threshold
+        T = spikes.shape[0]
+        surr = surrogate(volts, vth, p.window)  # dO(t)/dV(t), all timesteps at once
+        # dV(t+1)/dV(t) and dV(t+1)/dO(t) (without the lateral part), all timesteps at once.
+        if p.reset == "hard":
+            dv_dv = (1.0 - spikes) * beta
+            dv_ds = volts * (-beta)
+        else:
+            dv_dv, dv_ds = None, None
+        grad_ff = torch.empty_like(volts)
+        grad_lat = torch.zeros_like(lateral) if ctx.has_lateral else None
+        dv_next = None  # dL/dV(t+1)
+        for t in range(T - 1, -1, -1):
+            if dv_next is None:
+                dv = grad_spikes[t] * surr[t]
+                grad_ff[t].copy_(dv)
+            else:
+                # O(t) enters V(t+1) through the reset and the lateral term; V(t) through the decay.
+                if dv_ds is not None:
+                    ds = torch.addcmul(grad_spikes[t], dv_next, dv_ds[t])
+                else:
+                    ds = torch.add(grad_spikes[t], dv_next, alpha=-beta * vth)
+                if grad_lat is not None:
+                    ds.addmm_(dv_next, lateral)
+                    grad_lat.addmm_(dv_next.t(), spikes[t])
+                dv = ds.mul_(surr[t])
+                if dv_dv is not None:
+                    dv.addcmul_(dv_next, dv_dv[t])
+                else:
+                    dv.add_(dv_next, alpha=beta)
+                torch.add(dv, grad_ff[t + 1], alpha=a, out=grad_ff[t])  # dL/dI(t) = dL/dV(t) + a dL/dI(t+1)
+            dv_next = dv
+        return grad_ff, grad_lat, None
+
+
+class SpikingLayer(nn.Module):
+    """N spiking neurons fed by M inputs (see the module docstring for the equations)."""
+
+    def __init__(self, in_features: int, out_features: int, params: NeuronParams,
+                 lateral: str = "none", lateral_k: int = 8, lateral_init_std: float = 0.05):
+        super().__init__()
+        self.ff = nn.Linear(in_features, out_features)
+        self.params = params
+        self.topology = lateral
+        if lateral != "none":
+            mask = lateral_mask(out_features, lateral, lateral_k)
+            self.register_buffer("lateral_mask", mask)
+            self.lateral_weight = nn.Parameter(torch.randn(out_features, out_features) * lateral_init_std * mask)
+        else:
+            self.register_buffer("lateral_mask", None)
+            self.lateral_weight = None
+
+    def effective_lateral(self) -> torch.Tensor | None:
+        return None if self.lateral_weight is None else self.lateral_weight * self.lateral_mask
+
+    def feedforward(self, x: torch.Tensor) -> torch.Tensor:
+        """W x(t) + b for all timesteps at once; a time-constant input (graded coding) is computed once."""
+        T, B, M = x.shape
+        if T > 1 and x.stride(0) == 0:
+            return self.ff(x[0]).unsqueeze(0).expand(T, B, -1)
+        return self.ff(x.reshape(T * B, M)).view(T, B, -1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Input (T, B, M) spikes or currents; output (T, B, N) spikes."""
+        return SpikingRecurrence.apply(self.feedforward(x), self.effective_lateral(), self.params)
+
+    def trace(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Spikes and voltages (T, B, N) without gradients, for verification against fixed point."""
+        with torch.no_grad():
+            return run_dynamics(self.feedforward(x), self.effective_lateral(), self.params)

@@ -1,0 +1,64 @@
+"""A plain per-timestep implementation of the PopSAN network, written as PopSAN's public code is.
+
+It loops over timesteps and, inside, over layers, with one autograd node per operation. It exists as
+the independent baseline that the fast implementation in `neurons.py` is tested against (same spikes,
+same gradients) and benchmarked against (`benchmarks/bench_training.py`). It takes its parameters from
+a `SpikingActor`, so both run the very same weights.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .actor import SpikingActor
+from .surrogate import SpikeFunction
+
+
+def reference_policy(actor: SpikingActor, obs_normed: torch.Tensor, record: bool = False):
+    cfg = actor.config
+    a, beta, vth, win = cfg.current_decay, cfg.voltage_decay, cfg.threshold, cfg.surrogate_window
+    enc = actor.encoder(obs_normed)  # (T, B, in_pop), shared encoder code
+    B = obs_normed.shape[0]
+    states = [[torch.zeros(B, layer.ff.out_features, dtype=obs_normed.dtype) for _ in range(3)]
+              for layer in actor.layers]  # current, volt, spike per layer
+    counts = 0
+    trace = [[] for _ in actor.layers]
+    for t in range(cfg.timesteps):
+        x = enc[t]
+        for i, layer in enumerate(actor.layers):
+            c, v, s = states[i]
+            c = c * a + F.linear(x, layer.ff.weight, layer.ff.bias)
+            if cfg.reset == "hard":
+                v = v * beta * (1.0 - s) + c
+            else:
+                v = (v - s * vth) * beta + c
+            lat = layer.effective_lateral()
+            if lat is not None:
+                v = v + F.linear(s, lat)
+            s = SpikeFunction.apply(v, vth, win)
+            states[i] = [c, v, s]
+            trace[i].append(s)
+            x = s
+        counts = counts + x
+    rates = (counts / cfg.timesteps).view(B, cfg.act_dim, cfg.decoder_pop)
+    action = torch.tanh((rates * actor.decoder.weight).sum(-1) + actor.decoder.bias) * cfg.act_limit
+    if record:
+        return action, [torch.stack(tr) for tr in trace]
+    return action
+
+
+class ReferenceActor(torch.nn.Module):
+    """Wraps a SpikingActor so that TD3 can train it through the plain per-timestep forward."""
+
+    def __init__(self, actor: SpikingActor):
+        super().__init__()
+        self.inner = actor
+        self.config = actor.config
+        self.obs_norm = actor.obs_norm
+
+    def policy(self, obs_normed: torch.Tensor) -> torch.Tensor:
+        return reference_policy(self.inner, obs_normed)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.policy(self.obs_norm(obs))

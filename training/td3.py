@@ -1,0 +1,84 @@
+"""TD3 (Fujimoto et al., 2018): the hyperparameters and the whole update in one place.
+
+Models (`actor.py`, `critic.py`), the replay buffer (`buffer.py`) and evaluation (`evaluate.py`) are
+separate pieces; the training loop is `train.py`.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .buffer import Batch
+from .critic import TwinCritic
+
+
+@dataclass
+class TD3Config:
+    """Defaults are the LISAN paper's (and Fujimoto's) values."""
+
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    batch_size: int = 100
+    gamma: float = 0.99
+    tau: float = 0.005
+    policy_delay: int = 2
+    buffer_size: int = 1_000_000
+    expl_noise: float = 0.1
+    target_noise: float = 0.2
+    noise_clip: float = 0.5
+    start_steps: int = 10_000
+    critic_hidden: tuple[int, ...] = (256, 256)
+
+
+class TD3Agent(nn.Module):
+    """Actor, twin critics, their target copies and optimisers."""
+
+    def __init__(self, actor: nn.Module, cfg: TD3Config):
+        super().__init__()
+        acfg = actor.config
+        self.cfg = cfg
+        self.actor = actor
+        self.critic = TwinCritic(acfg.obs_dim, acfg.act_dim, cfg.critic_hidden)
+        self.actor_target = copy.deepcopy(actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr, fused=True)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, fused=True)
+        self.act_limit = acfg.act_limit
+        self.updates = 0
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        cfg, limit = self.cfg, self.act_limit
+        # Both critics and the target policy see observations normalised by the live actor's statistics.
+        obs, next_obs = self.actor.obs_norm(batch.obs), self.actor.obs_norm(batch.next_obs)
+
+        # Critic: clipped double-Q target with target-policy smoothing. Termination cuts the bootstrap;
+        # a time-limit truncation does not (the buffer stores `terminated` only).
+        with torch.no_grad():
+            noise = (torch.randn_like(batch.act) * cfg.target_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
+            next_act = (self.actor_target.policy(next_obs) + noise * limit).clamp(-limit, limit)
+            target_q = self.critic_target(next_obs, next_act).min(0).values
+            target = batch.rew + cfg.gamma * (1.0 - batch.terminated) * target_q
+        q = self.critic(obs, batch.act)
+        critic_loss = F.mse_loss(q[0], target) + F.mse_loss(q[1], target)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        info = {"critic_loss": critic_loss.item()}
+
+        # Delayed policy update and soft (Polyak) target updates.
+        self.updates += 1
+        if self.updates % cfg.policy_delay == 0:
+            actor_loss = -self.critic(obs, self.actor.policy(obs), only_first=True).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.actor_opt.step()
+            with torch.no_grad():
+                for net, target_net in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+                    torch._foreach_lerp_(list(target_net.parameters()), list(net.parameters()), cfg.tau)
+            info["actor_loss"] = actor_loss.item()
+        return info

@@ -1,0 +1,265 @@
+"""The TD3 training loop: data collection, updates, evaluation, checkpoints and resume.
+
+A run directory holds:
+    run.json         the run's configuration (actor, TD3, loop) as plain data
+    latest.pt        the actor at the last evaluation (format "lisan-actor", see checkpoint.py)
+    best.pt          the actor of the best evaluation so far
+    resume.pt        the whole training state (networks, optimisers, replay buffer, random generators,
+                     environment generator), written at the first episode end after each evaluation
+    curve.csv        the learning curve; curve.png its plot, written at the end of a run
+
+Resume: `resume.pt` is saved only at an episode boundary, where the training environment's state is
+entirely its random generator. Restoring it with the network, optimiser, buffer and generator states
+makes a resumed run continue exactly as the uninterrupted run would have.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lisan_deploy.atomic import write_text_atomic
+from lisan_deploy.config import ActorConfig
+from lisan_deploy.envs import make_env, resolve_env_id
+from lisan_deploy.errors import LisanError
+
+from .actor import build_actor
+from .buffer import ReplayBuffer
+from .checkpoint import actor_checkpoint, load_torch_file, save_torch_atomic
+from .evaluate import evaluate
+from .td3 import TD3Agent, TD3Config
+
+EVAL_SEED_OFFSET = 10_000  # evaluation episodes use seeds seed + 10000 + i
+CURVE_FIELDS = ("step", "episodes", "eval_return", "eval_return_std", "eval_length", "wall_s", "steps_per_s")
+
+
+@dataclass
+class LoopConfig:
+    env: str = "hopper"
+    total_steps: int = 1_000_000
+    seed: int = 0
+    eval_every: int = 10_000
+    eval_episodes: int = 10
+    eval_max_steps: int = 1000
+    threads: int = 0  # torch intra-op threads; 0 keeps torch's default
+
+
+@dataclass
+class RunConfig:
+    actor: ActorConfig
+    td3: TD3Config
+    loop: LoopConfig
+
+    def to_dict(self) -> dict:
+        return {"actor": self.actor.to_dict(), "td3": dataclasses.asdict(self.td3), "loop": dataclasses.asdict(self.loop)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunConfig":
+        td3 = dict(d["td3"], critic_hidden=tuple(d["td3"]["critic_hidden"]))
+        return cls(ActorConfig.from_dict(d["actor"]), TD3Config(**td3), LoopConfig(**d["loop"]))
+
+
+def complete_actor_config(cfg: ActorConfig, env) -> ActorConfig:
+    """Fill in observation and action sizes and the action limit from the environment."""
+    space = env.action_space
+    if not np.allclose(space.low, -space.high):
+        raise LisanError("the environment's action space is not symmetric around zero")
+    return cfg.replace(obs_dim=int(np.prod(env.observation_space.shape)), act_dim=int(np.prod(space.shape)),
+                       act_limit=float(space.high.max()))
+
+
+class Trainer:
+    def __init__(self, run_dir: str | Path, run: RunConfig):
+        self.run_dir = Path(run_dir)
+        self.run = run
+        loop = run.loop
+        if loop.threads:
+            torch.set_num_threads(loop.threads)
+        self.env_id = resolve_env_id(loop.env)
+        torch.manual_seed(loop.seed)
+        self.env = make_env(self.env_id, seed=loop.seed)
+        self.eval_env = make_env(self.env_id)
+        run.actor = complete_actor_config(run.actor, self.env)
+        self.agent = TD3Agent(build_actor(run.actor), run.td3)
+        self.buffer = ReplayBuffer(run.actor.obs_dim, run.actor.act_dim, run.td3.buffer_size)
+        self.rng = np.random.default_rng(loop.seed)
+        self.step = 0
+        self.episodes = 0
+        self.history: list[dict] = []
+        self.best_return = -math.inf
+        self.wall_offset = 0.0  # wall time of earlier sessions of a resumed run
+        self.obs = None
+
+    # -- state that survives an interruption ------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "format": "lisan-train-state", "version": 1,
+            "run": self.run.to_dict(),
+            "agent": self.agent.state_dict(),
+            "actor_opt": self.agent.actor_opt.state_dict(),
+            "critic_opt": self.agent.critic_opt.state_dict(),
+            "updates": self.agent.updates,
+            "buffer": self.buffer.state_dict(),
+            "step": self.step, "episodes": self.episodes,
+            "history": json.dumps(self.history), "best_return": self.best_return,
+            "wall_s": self.wall_offset + (time.perf_counter() - self.start_time),
+            "rng": json.dumps(self.rng.bit_generator.state),
+            "env_rng": json.dumps(self.env.unwrapped.np_random.bit_generator.state),
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, s: dict) -> None:
+        self.agent.load_state_dict(s["agent"])
+        self.agent.actor_opt.load_state_dict(s["actor_opt"])
+        self.agent.critic_opt.load_state_dict(s["critic_opt"])
+        self.agent.updates = s["updates"]
+        self.buffer.load_state_dict(s["buffer"])
+        self.step, self.episodes = s["step"], s["episodes"]
+        self.history = json.loads(s["history"])
+        self.best_return = s["best_return"]
+        self.wall_offset = s["wall_s"]
+        self.rng.bit_generator.state = json.loads(s["rng"])
+        self.env.unwrapped.np_random.bit_generator.state = json.loads(s["env_rng"])
+        torch.set_rng_state(s["torch_rng"])
+
+    # -- the loop ---------------------------------------------------------------------------------
+    def select_action(self) -> np.ndarray:
+        limit, act_dim = self.run.actor.act_limit, self.run.actor.act_dim
+        if self.step < self.run.td3.start_steps:
+            return self.rng.uniform(-limit, limit, act_dim).astype(np.float32)
+        with torch.no_grad():
+            action = self.agent.actor(torch.as_tensor(self.obs, dtype=torch.float32).unsqueeze(0))[0].numpy()
+        noise = self.rng.normal(0.0, self.run.td3.expl_noise * limit, act_dim)
+        return np.clip(action + noise, -limit, limit).astype(np.float32)
+
+    def reset_env(self) -> None:
+        # The first reset of a run was seeded in make_env; later ones draw from the env's own generator.
+        self.obs, _ = self.env.reset()
+        self.agent.actor.obs_norm.update(self.obs)
+
+    def train(self, progress: bool = True) -> list[dict]:
+        from tqdm import tqdm
+
+        loop, td3 = self.run.loop, self.run.td3
+        self.start_time = time.perf_counter()
+        save_resume_at_episode_end = False
+        bar = tqdm(total=loop.total_steps, initial=self.step, disable=not progress, unit="step",
+                   dynamic_ncols=True, mininterval=1.0, desc=f"{self.run.actor.preset} {self.env_id}")
+        if self.history:
+            bar.set_postfix(eval=f"{self.history[-1]['eval_return']:.1f}")
+        self.reset_env()
+        while self.step < loop.total_steps:
+            action = self.select_action()
+            next_obs, reward, terminated, truncated, _ = self.env.step(action)
+            self.buffer.add(self.obs, action, reward, next_obs, terminated)
+            self.agent.actor.obs_norm.update(next_obs)
+            self.obs = next_obs
+            self.step += 1
+            if self.step >= td3.start_steps and self.buffer.size >= td3.batch_size:
+                self.agent.update(self.buffer.sample(td3.batch_size, self.rng))
+            if self.step % loop.eval_every == 0 or self.step == loop.total_steps:
+                self.evaluate_and_save()
+                bar.set_postfix(eval=f"{self.history[-1]['eval_return']:.1f}")
+                save_resume_at_episode_end = True
+            bar.update(1)
+            if terminated or truncated:
+                self.episodes += 1
+                if save_resume_at_episode_end:
+                    save_torch_atomic(self.state_dict(), self.run_dir / "resume.pt")
+                    save_resume_at_episode_end = False
+                self.reset_env()
+        bar.close()
+        write_curve_plot(self.history, self.run_dir / "curve.png", f"{self.run.actor.preset} on {self.env_id}")
+        return self.history
+
+    def evaluate_and_save(self) -> None:
+        loop = self.run.loop
+        actor = self.agent.actor
+        actor.eval()
+        result = evaluate(actor, self.eval_env, loop.eval_episodes, loop.seed + EVAL_SEED_OFFSET, loop.eval_max_steps)
+        actor.train()
+        wall = self.wall_offset + time.perf_counter() - self.start_time
+        self.history.append({
+            "step": self.step, "episodes": self.episodes, "eval_return": result.mean,
+            "eval_return_std": result.std, "eval_length": float(result.lengths.mean()),
+            "wall_s": round(wall, 2), "steps_per_s": round(self.step / max(wall, 1e-9), 2),
+        })
+        write_curve_csv(self.history, self.run_dir / "curve.csv")
+        ckpt = actor_checkpoint(actor, self.env_id, self.step, loop.seed, result.mean)
+        save_torch_atomic(ckpt, self.run_dir / "latest.pt")
+        if result.mean > self.best_return:
+            self.best_return = result.mean
+            save_torch_atomic(ckpt, self.run_dir / "best.pt")
+
+
+def write_curve_csv(history: list[dict], path: Path) -> None:
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=CURVE_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(history)
+    write_text_atomic(path, out.getvalue())
+
+
+def write_curve_plot(history: list[dict], path: Path, title: str) -> None:
+    if not history:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lisan_deploy.atomic import atomic_path
+
+    steps = np.array([h["step"] for h in history])
+    mean = np.array([h["eval_return"] for h in history])
+    std = np.array([h["eval_return_std"] for h in history])
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(steps, mean, marker="o", ms=3)
+    ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return (mean ± std)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+    plt.close(fig)
+
+
+def start_run(run_dir: str | Path, run: RunConfig) -> Trainer:
+    run_dir = Path(run_dir)
+    if (run_dir / "resume.pt").exists() or (run_dir / "run.json").exists():
+        raise LisanError(f"{run_dir} already holds a run: continue it with --resume {run_dir}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    trainer = Trainer(run_dir, run)
+    write_text_atomic(run_dir / "run.json", json.dumps(trainer.run.to_dict(), indent=2))
+    return trainer
+
+
+def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
+    """Continue the run in `run_dir` from its resume point (optionally with a new step budget)."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "run.json").is_file():
+        raise LisanError(f"{run_dir} holds no run (no run.json)")
+    state_path = run_dir / "resume.pt"
+    run = RunConfig.from_dict(json.loads((run_dir / "run.json").read_text()))
+    if total_steps is not None:
+        run.loop.total_steps = total_steps
+    trainer = Trainer(run_dir, run)
+    if state_path.exists():
+        state = load_torch_file(state_path, "training state")
+        if state.get("format") != "lisan-train-state":
+            raise LisanError(f"{state_path}: not a lisan-deploy training state")
+        trainer.load_state_dict(state)
+    if total_steps is not None:
+        write_text_atomic(run_dir / "run.json", json.dumps(trainer.run.to_dict(), indent=2))
+    return trainer
