@@ -129,3 +129,6 @@ def preset_config(name: str, **overrides) -> ActorConfig:
     fields = dict(PRESETS[name], preset=name)
     fields.update({k: v for k, v in overrides.items() if v is not None})
     return ActorConfig(**fields)
+
+# Observation normalisation: x_norm = clip((x - mean) / sqrt(var + OBS_NORM_EPS), -obs_clip, obs_clip).
+OBS_NORM_EPS = 1.1920928955078125e-07  # float32 machine epsilon, as PopSAN's normaliser

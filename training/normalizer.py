@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-EPS = float(np.finfo(np.float32).eps)
+from lisan_deploy.config import OBS_NORM_EPS as EPS
 
 
 class RunningNorm(nn.Module):

@@ -1,0 +1,143 @@
+"""Quantizers: pure functions from a float specification to the integer primitives of the netlist.
+
+Each function takes float arrays and bit widths and returns a frozen integer dataclass from
+lisan_deploy.fixedpoint; nothing is stored between calls. docs/fixed-point.md explains the choices.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lisan_deploy.config import ActorConfig
+from lisan_deploy.errors import LisanError
+from lisan_deploy.fixedpoint import GaussianEncoder, IntegerDecoder, IntegerLIF, ObservationQuantizer
+from lisan_deploy.fixedpoint.arith import ACTION_FRAC_BITS, INT32_MAX, quantize_decay, symmetric_limit
+from lisan_deploy.fixedpoint.lif import lateral_mask
+from lisan_deploy.config import OBS_NORM_EPS as EPS
+
+from .float_spec import FloatActorSpec, FloatLayer
+
+OBS_FRAC_BITS = 10         # F: the normalised observation in steps of 2^-10
+STIM_BITS = 12             # E: encoder stimulation 1.0 = 4096
+GAUSS_TABLE_FRAC_BITS = 8  # G: Gaussian table index in steps of sigma / 256
+TANH_TABLE_FRAC_BITS = 8   # tanh table index in steps of 1/256
+TANH_TABLE_RANGE = 6       # tanh table covers [-6, 6]; tanh(6) rounds to 1.0 at 14 fraction bits
+
+
+def quantize_observation(mean: np.ndarray, var: np.ndarray | None, clip: float,
+                         frac_bits: int = OBS_FRAC_BITS) -> ObservationQuantizer:
+    """Fold z = clip((x - mean) / sqrt(var + eps), -clip, clip) into one float32 multiply-add (var None: z = x)."""
+    inv_std = np.ones_like(mean) if var is None else 1.0 / np.sqrt(np.asarray(var, np.float64) + EPS)
+    gain = (inv_std * (1 << frac_bits)).astype(np.float32)
+    offset = (-np.asarray(mean, np.float64) * gain.astype(np.float64)).astype(np.float32)
+    return ObservationQuantizer(gain, offset, frac_bits, int(round(clip * (1 << frac_bits))))
+
+
+def gaussian_table(frac_bits: int = GAUSS_TABLE_FRAC_BITS, stim_bits: int = STIM_BITS) -> np.ndarray:
+    """TABLE[j] = round(exp(-(j 2^-G)^2 / 2) 2^E), up to and including its first zero."""
+    j_zero = math.ceil(math.sqrt(2 * math.log(2.0 ** (stim_bits + 1))) * (1 << frac_bits))
+    j = np.arange(j_zero + 2, dtype=np.float64) / (1 << frac_bits)
+    table = np.rint(np.exp(-0.5 * j * j) * (1 << stim_bits)).astype(np.int32)
+    first_zero = int(np.argmax(table == 0))
+    return table[: first_zero + 1]
+
+
+def quantize_encoder(mu: np.ndarray, sigma: np.ndarray, coding: str, timesteps: int, threshold: float,
+                     obs_frac_bits: int, q_max: int) -> GaussianEncoder:
+    if coding not in ("pop-det", "pop"):
+        raise LisanError(f"coding {coding!r} cannot be exported: it needs a random number generator on chip, "
+                         "which this netlist version does not specify (pop-det and pop deploy)")
+    centers = np.rint(np.asarray(mu) * (1 << obs_frac_bits)).astype(np.int64)
+    width = np.abs(np.asarray(sigma, np.float64))
+    if np.any(width < 1e-6):
+        raise LisanError("a receptive field has (almost) zero width: cannot quantize the encoder")
+    d_max = q_max + int(np.abs(centers).max())
+    factor = 2.0 ** (GAUSS_TABLE_FRAC_BITS - obs_frac_bits) / width  # index steps per observation step
+    shift = 20
+    while shift > 1 and d_max * np.rint(factor.max() * 2 ** shift) + 2 ** (shift - 1) > INT32_MAX:
+        shift -= 1
+    inv_width = np.rint(factor * 2 ** shift)
+    if d_max * inv_width.max() + 2 ** (shift - 1) > INT32_MAX or np.abs(centers).max() > INT32_MAX // 2:
+        raise LisanError("receptive fields too narrow or too far out to index in int32")
+    return GaussianEncoder(centers.astype(np.int32), inv_width.astype(np.int32), shift, gaussian_table(),
+                           GAUSS_TABLE_FRAC_BITS, STIM_BITS, int(round(threshold * (1 << STIM_BITS))), coding,
+                           timesteps)
+
+
+def neuron_scales(weight: np.ndarray, bias: np.ndarray, lateral: np.ndarray | None, bits: int) -> np.ndarray:
+    """One scale per target neuron i over its feedforward row, its incoming lateral row and its bias."""
+    m = np.maximum(np.abs(weight).max(1), np.abs(bias))
+    if lateral is not None:
+        m = np.maximum(m, np.abs(lateral).max(1))
+    return symmetric_limit(bits) / np.maximum(m, 1e-12)
+
+
+def quantize_layer(name: str, layer: FloatLayer, cfg: ActorConfig, bits: int, input_shift: int = 0) -> IntegerLIF:
+    scale = neuron_scales(layer.weight, layer.bias, layer.lateral, bits)
+    limit = symmetric_limit(bits)
+    q = lambda w: np.clip(np.rint(w * scale[:, None]), -limit, limit).astype(np.int8)  # noqa: E731
+    threshold = np.rint(cfg.threshold * scale).astype(np.int64)
+    if np.any(threshold < 1) or np.any(threshold > 2 ** 19 - 1):
+        raise LisanError(f"layer {name}: thresholds do not fit the state width at this scale")
+    lat = None
+    if layer.lateral is not None:
+        lat = q(layer.lateral)
+        lat[~lateral_mask(lat.shape[0], cfg.lateral, cfg.lateral_k)] = 0
+    return IntegerLIF(
+        name=name, weights=q(layer.weight), bias=np.rint(layer.bias * scale).astype(np.int32),
+        threshold=threshold.astype(np.int32), current_decay=quantize_decay(cfg.current_decay),
+        voltage_decay=quantize_decay(cfg.voltage_decay), reset=cfg.reset, scale=scale.astype(np.float32),
+        input_shift=input_shift, lateral_topology=cfg.lateral if lat is not None else "none",
+        lateral_k=cfg.lateral_k if cfg.lateral == "band" else 0, lateral_weights=lat,
+        exact_dtype="float32" if _max_row_sum(q(layer.weight), 1 << input_shift) < 2 ** 24 else "float64",
+    )
+
+
+def _max_row_sum(w: np.ndarray, x_max: int) -> int:
+    return int(np.abs(w.astype(np.int64)).sum(1).max()) * x_max
+
+
+def tanh_table() -> np.ndarray:
+    L = TANH_TABLE_RANGE << TANH_TABLE_FRAC_BITS
+    x = np.arange(-L, L + 1, dtype=np.float64) / (1 << TANH_TABLE_FRAC_BITS)
+    return np.rint(np.tanh(x) * (1 << ACTION_FRAC_BITS)).astype(np.int32)
+
+
+def quantize_decoder(weight: np.ndarray, bias: np.ndarray, timesteps: int, act_limit: float,
+                     bits: int) -> IntegerDecoder:
+    limit = symmetric_limit(bits)
+    scale = limit / np.maximum(np.abs(weight).max(1), 1e-12)
+    w = np.clip(np.rint(weight * scale[:, None]), -limit, limit).astype(np.int64)
+    b = np.rint(bias * timesteps * scale).astype(np.int64)
+    p_max = int((np.abs(w).sum(1) * timesteps + np.abs(b)).max())
+    mult = lambda f: np.rint(2.0 ** (f + TANH_TABLE_FRAC_BITS) / (timesteps * scale))  # noqa: E731
+    shift = 24
+    while shift > 1 and p_max * mult(shift).max() + 2 ** (shift - 1) > INT32_MAX:
+        shift -= 1
+    if np.abs(b).max() > INT32_MAX // 4 or p_max * mult(shift).max() > INT32_MAX:
+        raise LisanError("decoder pre-activation does not fit int32")
+    return IntegerDecoder(w.astype(np.int32), b.astype(np.int32), mult(shift).astype(np.int32), shift,
+                          tanh_table(), TANH_TABLE_FRAC_BITS, float(act_limit), scale.astype(np.float32))
+
+
+def quantize_actor(spec: FloatActorSpec, bits: int):
+    """The whole actor: (observation, encoder, layers, decoder) of a netlist at `bits`-bit weights."""
+    if not 2 <= bits <= 8:
+        raise LisanError(f"--bits must lie in 2..8, not {bits}")
+    cfg = spec.config
+    if cfg.obs_norm:
+        clip = cfg.obs_clip
+    else:  # no clip in the float actor: cover every receptive field out to where it is zero
+        clip = float(np.abs(spec.enc_mean).max() + 6 * np.abs(spec.enc_std).max())
+    obs = quantize_observation(spec.obs_mean, spec.obs_var, clip)
+    enc = quantize_encoder(spec.enc_mean, spec.enc_std, cfg.coding, cfg.timesteps, cfg.encoder_threshold,
+                           obs.frac_bits, obs.q_max)
+    names = [f"hidden{i + 1}" for i in range(len(cfg.hidden))] + ["output"]
+    layers = tuple(
+        quantize_layer(name, layer, cfg, bits, input_shift=STIM_BITS if (i == 0 and cfg.coding == "pop") else 0)
+        for i, (name, layer) in enumerate(zip(names, spec.layers))
+    )
+    dec = quantize_decoder(spec.dec_weight, spec.dec_bias, cfg.timesteps, cfg.act_limit, bits)
+    return obs, enc, layers, dec

@@ -1,0 +1,25 @@
+"""The fixed-point model of a spiking actor, defined once (docs/fixed-point.md is its prose form).
+
+One module per family of primitives, each a dataclass whose docstring states the integer equations
+that its `run` method executes in numpy:
+
+    arith        integer helpers every stage uses (truncating division, saturation) and bit widths
+    observation  ObservationQuantizer: float observation -> integer, normalisation folded in
+    encoder      GaussianEncoder: integer receptive fields (a table) and integer integrate-and-fire
+    lif          IntegerLIF: a layer of integer current-based LIF neurons, hard/soft reset, lateral
+    decoder      IntegerDecoder: spike counts -> integer pre-activation -> tanh table -> action
+
+The exporter (`exporters/`) fills these dataclasses from a float actor and builds the integer ONNX
+graph from the same fields; the runtime (`runtime/engine.py`) chains their `run` methods.
+"""
+
+from .arith import ACTION_FRAC_BITS, DECAY_BITS, DECAY_ONE, STATE_BITS, STATE_MAX, div_trunc, saturate
+from .decoder import IntegerDecoder
+from .encoder import GaussianEncoder
+from .lif import IntegerLIF
+from .observation import ObservationQuantizer
+
+__all__ = [
+    "ACTION_FRAC_BITS", "DECAY_BITS", "DECAY_ONE", "STATE_BITS", "STATE_MAX", "div_trunc", "saturate",
+    "ObservationQuantizer", "GaussianEncoder", "IntegerLIF", "IntegerDecoder",
+]

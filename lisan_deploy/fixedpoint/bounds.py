@@ -1,0 +1,64 @@
+"""Static bound analysis: the largest magnitude every integer intermediate can reach.
+
+For each stage it derives, from the integer parameters alone (any input, any spike pattern), a bound
+on each accumulator and checks it against the type the stage computes in: int32 everywhere, and
+2^24 (float32) or 2^53 (float64) for the matrix products done in floating point. Neuron current and
+voltage saturate at +-(2^19 - 1) by definition; the analysis says whether saturation can be reached.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .arith import DECAY_ONE, INT32_MAX, STATE_MAX
+
+FLOAT_EXACT = {"float32": 2 ** 24, "float64": 2 ** 53}
+
+
+def _geometric(ratio: float, terms: int) -> float:
+    return sum(ratio ** t for t in range(terms))
+
+
+def analyze(observation, encoder, layers, decoder) -> dict:
+    T = encoder.timesteps
+    report: dict = {"int32_max": INT32_MAX, "state_max": STATE_MAX, "stages": []}
+
+    d_max = observation.q_max + int(np.abs(encoder.centers).max())
+    idx = d_max * int(encoder.inv_width.max()) + (1 << (encoder.index_shift - 1))
+    stim_max = int(encoder.table.max())
+    report["stages"].append({
+        "stage": "encoder", "index_product_max": idx, "stimulation_max": stim_max,
+        "integrator_max": T * stim_max, "ok": bool(idx <= INT32_MAX and T * stim_max <= INT32_MAX),
+    })
+
+    x_max = stim_max if encoder.coding == "pop" else 1
+    for layer in layers:
+        w = np.abs(layer.weights.astype(np.int64))
+        acc = int(w.sum(1).max()) * x_max
+        ff = (acc >> layer.input_shift) + int(np.abs(layer.bias).max())
+        c_bound = ff * _geometric(layer.current_decay / DECAY_ONE, T)
+        lat = 0
+        if layer.lateral_weights is not None:
+            lat = int(np.abs(layer.lateral_weights.astype(np.int64)).sum(1).max())
+        c_used = min(c_bound, STATE_MAX)
+        v_bound = (c_used + lat) * _geometric(layer.voltage_decay / DECAY_ONE, T)
+        decay_product = STATE_MAX * DECAY_ONE
+        pre_saturation_sum = 3 * STATE_MAX
+        ok = (acc < FLOAT_EXACT[layer.exact_dtype] and acc <= INT32_MAX and lat < 2 ** 24
+              and decay_product <= INT32_MAX and pre_saturation_sum <= INT32_MAX and ff <= INT32_MAX - STATE_MAX)
+        report["stages"].append({
+            "stage": layer.name, "matmul_dtype": layer.exact_dtype, "accumulator_max": acc,
+            "feedforward_max": ff, "current_max": int(np.ceil(c_bound)), "lateral_max": lat,
+            "voltage_max": int(np.ceil(v_bound)), "decay_product_max": decay_product,
+            "current_saturates": bool(c_bound > STATE_MAX), "voltage_saturates": bool(v_bound > STATE_MAX),
+            "ok": bool(ok),
+        })
+
+    p_max = int((np.abs(decoder.weights.astype(np.int64)).sum(1) * T + np.abs(decoder.bias)).max())
+    index = p_max * int(decoder.index_mult.max()) + (1 << (decoder.index_shift - 1))
+    report["stages"].append({"stage": "decoder", "count_max": T, "pre_activation_max": p_max,
+                             "index_product_max": index, "ok": bool(index <= INT32_MAX)})
+    report["ok"] = all(s["ok"] for s in report["stages"])
+    report["saturating"] = [s["stage"] for s in report["stages"]
+                            if s.get("current_saturates") or s.get("voltage_saturates")]
+    return report

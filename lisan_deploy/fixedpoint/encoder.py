@@ -1,0 +1,74 @@
+"""GaussianEncoder: integer Gaussian receptive fields and integer integrate-and-fire input neurons.
+
+For observation dimension i and receptive field k, with the quantized observation q_i (F fraction
+bits), the field's centre M_ik = round(mu_ik 2^F), its inverse width S_ik = round(2^(G+R-F) / sigma_ik),
+G = table_frac_bits and R = index_shift:
+
+    d_ik = |q_i - M_ik|                                         (int32)
+    j_ik = min((d_ik S_ik + 2^(R-1)) >> R, L - 1)               (|z - mu| / sigma in steps of 2^-G)
+    A_ik = TABLE[j_ik],  TABLE[j] = round(exp(-(j 2^-G)^2 / 2) * 2^E),  TABLE[L-1] = 0
+
+with E = stim_bits (A = 2^E stands for a stimulation of 1.0). Over timesteps t = 1..T, the coding:
+
+    pop-det:  u(t) = u(t-1) + A;  e(t) = [u(t) > THETA];  u(t) <- u(t) - THETA e(t);  u(0) = 0
+    pop:      e(t) = A  (graded; the first spiking layer then divides its input sum by 2^E)
+
+THETA = round(theta 2^E) (theta = 0.999 in PopSAN). The bound analysis proves d S + 2^(R-1) < 2^31.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+CODINGS = ("pop-det", "pop")
+
+
+@dataclass(frozen=True)
+class GaussianEncoder:
+    centers: np.ndarray        # int32 (obs_dim, pop): M_ik
+    inv_width: np.ndarray      # int32 (obs_dim, pop): S_ik
+    index_shift: int           # R
+    table: np.ndarray          # int32 (L,): TABLE, last entry 0
+    table_frac_bits: int       # G
+    stim_bits: int             # E
+    threshold: int             # THETA
+    coding: str                # "pop-det" or "pop"
+    timesteps: int             # T
+
+    def __post_init__(self) -> None:
+        if self.centers.shape != self.inv_width.shape or self.centers.ndim != 2:
+            raise ValueError("encoder centers and inv_width must both be (obs_dim, pop)")
+        if self.coding not in CODINGS:
+            raise ValueError(f"encoder coding must be one of {CODINGS}")
+        if self.table.ndim != 1 or self.table.size < 2 or self.table[-1] != 0:
+            raise ValueError("encoder table must be a vector whose last entry is 0")
+        if np.any(self.inv_width < 0) or self.index_shift < 1 or self.timesteps < 1 or self.threshold < 1:
+            raise ValueError("encoder widths, shift, threshold and timesteps must be positive")
+        if np.any(self.table < 0) or np.any(self.table > (1 << self.stim_bits)):
+            raise ValueError("encoder table entries must lie in [0, 2^stim_bits]")
+
+    @property
+    def size(self) -> int:
+        return self.centers.size
+
+    def stimulation(self, q: np.ndarray) -> np.ndarray:
+        """(B, obs_dim) int32 -> A, (B, obs_dim * pop) int32."""
+        d = np.abs(q[:, :, None] - self.centers[None])
+        j = (d * self.inv_width + (1 << (self.index_shift - 1))) >> self.index_shift
+        np.minimum(j, self.table.size - 1, out=j)
+        return self.table[j].reshape(q.shape[0], -1)
+
+    def run(self, q: np.ndarray) -> np.ndarray:
+        """(B, obs_dim) int32 -> encoder output e, (T, B, obs_dim * pop) int32 (spikes 0/1, or A for `pop`)."""
+        a = self.stimulation(q)
+        if self.coding == "pop":
+            return np.broadcast_to(a, (self.timesteps, *a.shape))
+        out = np.empty((self.timesteps, *a.shape), np.int32)
+        u = np.zeros_like(a)
+        for t in range(self.timesteps):
+            u += a
+            np.greater(u, self.threshold, out=out[t])
+            u -= out[t] * self.threshold
+        return out

@@ -1,0 +1,161 @@
+"""IntegerLIF: a layer of N integer current-based LIF neurons with M inputs.
+
+With int8 feedforward weights W (N x M), int32 bias b and thresholds THETA (per neuron: each neuron
+has its own scale), 12-bit decays D_a, D_b, input shift s (0 for spike inputs; the stimulation bits E
+for the graded `pop` coding) and optional int8 lateral weights W_N (N x N, zero outside the topology),
+for t = 1..T with c(0) = v(0) = o(0) = 0:
+
+    ff(t) = div_trunc(W x(t), 2^s) + b
+    c(t)  = sat(div_trunc(c(t-1) D_a, 4096) + ff(t))
+    hard:   r(t) = div_trunc(v(t-1) D_b, 4096) (1 - o(t-1))
+    soft:   r(t) = div_trunc((v(t-1) - THETA o(t-1)) D_b, 4096)
+    v(t)  = sat(r(t) + c(t) + W_N o(t-1))
+    o(t)  = [v(t) > THETA]
+
+div_trunc rounds toward zero; sat clips to +-(2^19 - 1) (arith.py). All integers are int32; the
+bound analysis (exporters/bounds.py) proves that no intermediate leaves int32. W x(t) is computed
+as a float matrix product, which is exact because every partial sum is an integer below 2^24
+(float32) or 2^53 (float64, used when the bound analysis cannot prove 2^24).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from .arith import DECAY_ONE, STATE_MAX
+
+TOPOLOGIES = ("none", "full", "band")
+RESETS = ("hard", "soft")
+
+
+def lateral_mask(n: int, topology: str, k: int = 0) -> np.ndarray:
+    """mask[i, j] = True where neuron j feeds neuron i: `full` all others, `band` the k nearest on a ring."""
+    idx = np.arange(n)
+    if topology == "full":
+        return idx[:, None] != idx[None, :]
+    if topology == "band":
+        d = (idx[:, None] - idx[None, :]) % n
+        ring = np.minimum(d, n - d)
+        return (ring >= 1) & (ring <= k // 2)
+    return np.zeros((n, n), bool)
+
+
+@dataclass(frozen=True)
+class IntegerLIF:
+    name: str
+    weights: np.ndarray            # int8 (N, M)
+    bias: np.ndarray               # int32 (N,)
+    threshold: np.ndarray          # int32 (N,)
+    current_decay: int             # D_a in [0, 4096]
+    voltage_decay: int             # D_b in [0, 4096]
+    reset: str                     # "hard" | "soft"
+    scale: np.ndarray              # float32 (N,): integer units per float unit (for verification)
+    input_shift: int = 0           # s
+    lateral_topology: str = "none"
+    lateral_k: int = 0
+    lateral_weights: np.ndarray | None = None  # int8 (N, N)
+    exact_dtype: str = "float32"   # matrix-product dtype proven exact by the bound analysis
+    meta: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        n, m = self.weights.shape
+        checks = [
+            (self.weights.dtype == np.int8, "weights must be int8"),
+            (self.bias.shape == (n,) and self.threshold.shape == (n,) and self.scale.shape == (n,),
+             "bias, threshold and scale must have one entry per neuron"),
+            (np.all(self.threshold > 0), "thresholds must be positive"),
+            (0 <= self.current_decay <= DECAY_ONE and 0 <= self.voltage_decay <= DECAY_ONE,
+             "decays must lie in [0, 4096]"),
+            (self.reset in RESETS, f"reset must be one of {RESETS}"),
+            (self.lateral_topology in TOPOLOGIES, f"lateral topology must be one of {TOPOLOGIES}"),
+            (np.all(np.abs(self.bias) <= STATE_MAX) and np.all(self.threshold <= STATE_MAX),
+             "bias and threshold must fit the state width"),
+            (self.exact_dtype in ("float32", "float64"), "exact_dtype must be float32 or float64"),
+        ]
+        if self.lateral_topology != "none":
+            w = self.lateral_weights
+            checks.append((w is not None and w.shape == (n, n) and w.dtype == np.int8,
+                           "lateral weights must be int8 (N, N)"))
+            if w is not None and w.shape == (n, n):
+                checks.append((not np.any(w[~lateral_mask(n, self.lateral_topology, self.lateral_k)]),
+                               "lateral weights outside the topology must be zero"))
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"layer {self.name}: {message}")
+
+    @property
+    def size(self) -> int:
+        return self.weights.shape[0]
+
+    @property
+    def fan_in(self) -> int:
+        return self.weights.shape[1]
+
+    @property
+    def lateral_fan_out(self) -> int:
+        """Lateral synapses leaving each neuron (the topology's, whatever the weights' values)."""
+        if self.lateral_topology == "full":
+            return self.size - 1
+        return self.lateral_k if self.lateral_topology == "band" else 0
+
+    @cached_property
+    def _weights_t(self) -> np.ndarray:
+        return np.ascontiguousarray(self.weights.T, dtype=self.exact_dtype)
+
+    @cached_property
+    def _lateral_t(self) -> np.ndarray | None:
+        if self.lateral_weights is None or self.lateral_topology == "none":
+            return None
+        return np.ascontiguousarray(self.lateral_weights.T, dtype=np.float32)
+
+    def feedforward(self, x: np.ndarray) -> np.ndarray:
+        """ff(t) for all timesteps: (T, B, M) int32 -> (T, B, N) int32."""
+        T, B, M = x.shape
+        if T > 1 and x.strides[0] == 0:  # graded input, identical at every timestep
+            return np.broadcast_to(self.feedforward(x[:1]), (T, B, self.size))
+        acc = (x.reshape(T * B, M).astype(self.exact_dtype) @ self._weights_t).astype(np.int32)
+        if self.input_shift:
+            q = np.abs(acc) >> self.input_shift
+            acc = np.where(acc < 0, -q, q)
+        return (acc + self.bias).reshape(T, B, self.size)
+
+    def run(self, x: np.ndarray, record: bool = False):
+        """(T, B, M) int32 inputs -> spikes (T, B, N) int32; with `record` also (v, c), both (T, B, N)."""
+        ff = self.feedforward(x)
+        T, B, N = ff.shape
+        spikes = np.zeros((T, B, N), np.int32)
+        volts = np.empty((T, B, N), np.int32) if record else None
+        currents = np.empty((T, B, N), np.int32) if record else None
+        c = np.zeros((B, N), np.int32)
+        v = np.zeros((B, N), np.int32)
+        o = np.zeros((B, N), np.int32)
+        da, db, theta = self.current_decay, self.voltage_decay, self.threshold
+        lat = self._lateral_t
+        for t in range(T):
+            c = _decay(c, da) + ff[t]
+            np.clip(c, -STATE_MAX, STATE_MAX, out=c)
+            if self.reset == "hard":
+                r = _decay(v, db) * (1 - o)
+            else:
+                r = _decay(v - theta * o, db)
+            v = r + c
+            if lat is not None and t > 0:
+                v += (o.astype(np.float32) @ lat).astype(np.int32)
+            np.clip(v, -STATE_MAX, STATE_MAX, out=v)
+            o = spikes[t]
+            np.greater(v, theta, out=o)
+            if record:
+                volts[t], currents[t] = v, c
+        return (spikes, volts, currents) if record else spikes
+
+
+def _decay(x: np.ndarray, d: int) -> np.ndarray:
+    """div_trunc(x * d, 4096) for int32 x; exact because |x| <= 2^19 - 1 (see arith.py)."""
+    if d == DECAY_ONE:
+        return x.copy()
+    p = x * np.int32(d)
+    q = np.abs(p) >> 12
+    return np.where(p < 0, -q, q)

@@ -1,0 +1,77 @@
+"""The numpy integer engine: a netlist's primitives chained from float observation to action.
+
+    q = observation.run(obs)              int32 (B, obs_dim)
+    e = encoder.run(q)                    int32 (T, B, obs_dim * pop)
+    o_l = layers[l].run(o_{l-1})          int32 (T, B, N_l) spikes, l = 1..L (o_0 = e)
+    n = sum_t o_L(t)                      int32 (B, act_dim * pop)
+    y, action = decoder.run(n)            int32 and float32 (B, act_dim)
+
+Each stage's equations are in its docstring in lisan_deploy/fixedpoint/.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lisan_deploy.errors import LisanError
+from lisan_deploy.netlist import Netlist, load_netlist
+
+
+@dataclass
+class EngineResult:
+    action: np.ndarray                 # float32 (B, act_dim)
+    action_int: np.ndarray             # int32 (B, act_dim), ACTION_FRAC_BITS fraction bits
+    obs_int: np.ndarray                # int32 (B, obs_dim)
+    pre_activation: np.ndarray         # int32 (B, act_dim)
+    counts: np.ndarray                 # int32 (B, act_dim * pop)
+    encoder: np.ndarray | None = None  # (T, B, M0): spikes, or the stimulation for `pop`
+    spikes: list[np.ndarray] = field(default_factory=list)    # per layer (T, B, N) int32
+    volts: list[np.ndarray] = field(default_factory=list)     # per layer (T, B, N), with record
+    currents: list[np.ndarray] = field(default_factory=list)  # per layer (T, B, N), with record
+
+
+class Engine:
+    def __init__(self, netlist: Netlist | str):
+        self.netlist = load_netlist(netlist) if not isinstance(netlist, Netlist) else netlist
+
+    @property
+    def obs_dim(self) -> int:
+        return self.netlist.obs_dim
+
+    @property
+    def act_dim(self) -> int:
+        return self.netlist.act_dim
+
+    def check_observation(self, obs) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim == 1:
+            obs = obs[None]
+        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            raise LisanError(f"observation of shape {list(obs.shape)}: this netlist takes (batch, {self.obs_dim})")
+        if np.isnan(obs).any():
+            raise LisanError("observation contains NaN")
+        return obs
+
+    def run(self, obs, record: bool = False) -> EngineResult:
+        """Map a batch of float observations (B, obs_dim) to actions; `record` keeps every state."""
+        n = self.netlist
+        q = n.observation.run(self.check_observation(obs))
+        x = e = n.encoder.run(q)
+        spikes, volts, currents = [], [], []
+        for layer in n.layers:
+            if record:
+                x, v, c = layer.run(x, record=True)
+                volts.append(v)
+                currents.append(c)
+            else:
+                x = layer.run(x)
+            spikes.append(x)
+        counts = x.sum(0, dtype=np.int32)
+        y, action = n.decoder.run(counts)
+        return EngineResult(action, y, q, n.decoder.pre_activation(counts), counts, e, spikes, volts, currents)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """One observation (obs_dim,) -> one float32 action (act_dim,)."""
+        return self.run(obs).action[0]
