@@ -89,7 +89,9 @@ def quantize_layer(name: str, layer: FloatLayer, cfg: ActorConfig, bits: int, in
         name=name, weights=q(layer.weight), bias=np.rint(layer.bias * scale).astype(np.int32),
         threshold=threshold.astype(np.int32), current_decay=quantize_decay(cfg.current_decay),
         voltage_decay=quantize_decay(cfg.voltage_decay), reset=cfg.reset, scale=scale.astype(np.float32),
-        input_shift=input_shift, lateral_topology=cfg.lateral if lat is not None else "none",
+        input_shift=input_shift,
+        reset_decrement=np.rint(cfg.threshold * scale * cfg.voltage_decay).astype(np.int32) if cfg.reset == "soft" else None,
+        lateral_topology=cfg.lateral if lat is not None else "none",
         lateral_k=cfg.lateral_k if cfg.lateral == "band" else 0, lateral_weights=lat,
         exact_dtype="float32" if _max_row_sum(q(layer.weight), 1 << input_shift) < 2 ** 24 else "float64",
     )

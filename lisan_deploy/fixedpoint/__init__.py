@@ -13,13 +13,13 @@ The exporter (`exporters/`) fills these dataclasses from a float actor and build
 graph from the same fields; the runtime (`runtime/engine.py`) chains their `run` methods.
 """
 
-from .arith import ACTION_FRAC_BITS, DECAY_BITS, DECAY_ONE, STATE_BITS, STATE_MAX, div_trunc, saturate
+from .arith import ACTION_FRAC_BITS, DECAY_BITS, DECAY_ONE, STATE_BITS, STATE_MAX, div_trunc, div_trunc_pow2, saturate
 from .decoder import IntegerDecoder
 from .encoder import GaussianEncoder
 from .lif import IntegerLIF
 from .observation import ObservationQuantizer
 
 __all__ = [
-    "ACTION_FRAC_BITS", "DECAY_BITS", "DECAY_ONE", "STATE_BITS", "STATE_MAX", "div_trunc", "saturate",
+    "ACTION_FRAC_BITS", "DECAY_BITS", "DECAY_ONE", "STATE_BITS", "STATE_MAX", "div_trunc", "div_trunc_pow2", "saturate",
     "ObservationQuantizer", "GaussianEncoder", "IntegerLIF", "IntegerDecoder",
 ]

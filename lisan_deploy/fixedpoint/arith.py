@@ -26,9 +26,15 @@ def div_trunc(x: np.ndarray, d: int) -> np.ndarray:
     return np.where(x < 0, -q, q).astype(x.dtype, copy=False)
 
 
+def div_trunc_pow2(x: np.ndarray, shift: int) -> np.ndarray:
+    """x / 2^shift rounded toward zero for int32 x: add 2^shift - 1 to negatives, then shift (floor)."""
+    return (x + ((x >> 31) & ((1 << shift) - 1))) >> shift
+
+
 def saturate(x: np.ndarray, limit: int = STATE_MAX) -> np.ndarray:
-    """Clip to [-limit, limit] (ONNX Clip)."""
-    return np.clip(x, -limit, limit, out=x if x.flags.writeable else None)
+    """Clip to [-limit, limit] in place (ONNX Clip). Two ufuncs: np.clip's Python wrapper costs more."""
+    np.minimum(x, limit, out=x)
+    return np.maximum(x, -limit, out=x)
 
 
 def quantize_decay(retention: float) -> int:

@@ -15,8 +15,36 @@ from .arith import DECAY_ONE, INT32_MAX, STATE_MAX
 FLOAT_EXACT = {"float32": 2 ** 24, "float64": 2 ** 53}
 
 
-def _geometric(ratio: float, terms: int) -> float:
+def _geometric(ratio: float, terms: int | None) -> float:
+    """1 + r + ... + r^(terms-1); with terms None the infinite sum (any number of timesteps)."""
+    if terms is None:
+        return float("inf") if ratio >= 1.0 else 1.0 / (1.0 - ratio)
     return sum(ratio ** t for t in range(terms))
+
+
+def layer_bounds(layer, x_max: int, timesteps: int | None) -> dict:
+    """Bounds of one IntegerLIF layer for inputs in [0, x_max] over `timesteps` steps (None: any)."""
+    w = np.abs(layer.weights.astype(np.int64))
+    acc = int(w.sum(1).max()) * x_max
+    ff = (acc >> layer.input_shift) + int(np.abs(layer.bias).max())
+    c_bound = ff * _geometric(layer.current_decay / DECAY_ONE, timesteps)
+    lat = 0
+    if layer.lateral_weights is not None:
+        lat = int(np.abs(layer.lateral_weights.astype(np.int64)).sum(1).max())
+    # |v(t) - THETA o(t)| <= |v(t)| (a spike needs v > THETA > 0), so the reset never grows |v|.
+    v_bound = (min(c_bound, STATE_MAX) + lat) * _geometric(layer.voltage_decay / DECAY_ONE, timesteps)
+    decay_product = STATE_MAX * DECAY_ONE
+    pre_saturation_sum = 3 * STATE_MAX
+    ok = (acc < FLOAT_EXACT[layer.exact_dtype] and acc <= INT32_MAX and lat < 2 ** 24
+          and decay_product <= INT32_MAX and pre_saturation_sum <= INT32_MAX and ff <= INT32_MAX - STATE_MAX)
+    finite = lambda x: int(np.ceil(x)) if np.isfinite(x) else None  # noqa: E731
+    return {
+        "stage": layer.name, "matmul_dtype": layer.exact_dtype, "accumulator_max": acc,
+        "feedforward_max": ff, "current_max": finite(c_bound), "lateral_max": lat,
+        "voltage_max": finite(v_bound), "decay_product_max": decay_product,
+        "current_saturates": bool(c_bound > STATE_MAX), "voltage_saturates": bool(v_bound > STATE_MAX),
+        "ok": bool(ok),
+    }
 
 
 def analyze(observation, encoder, layers, decoder) -> dict:
@@ -33,26 +61,8 @@ def analyze(observation, encoder, layers, decoder) -> dict:
 
     x_max = stim_max if encoder.coding == "pop" else 1
     for layer in layers:
-        w = np.abs(layer.weights.astype(np.int64))
-        acc = int(w.sum(1).max()) * x_max
-        ff = (acc >> layer.input_shift) + int(np.abs(layer.bias).max())
-        c_bound = ff * _geometric(layer.current_decay / DECAY_ONE, T)
-        lat = 0
-        if layer.lateral_weights is not None:
-            lat = int(np.abs(layer.lateral_weights.astype(np.int64)).sum(1).max())
-        c_used = min(c_bound, STATE_MAX)
-        v_bound = (c_used + lat) * _geometric(layer.voltage_decay / DECAY_ONE, T)
-        decay_product = STATE_MAX * DECAY_ONE
-        pre_saturation_sum = 3 * STATE_MAX
-        ok = (acc < FLOAT_EXACT[layer.exact_dtype] and acc <= INT32_MAX and lat < 2 ** 24
-              and decay_product <= INT32_MAX and pre_saturation_sum <= INT32_MAX and ff <= INT32_MAX - STATE_MAX)
-        report["stages"].append({
-            "stage": layer.name, "matmul_dtype": layer.exact_dtype, "accumulator_max": acc,
-            "feedforward_max": ff, "current_max": int(np.ceil(c_bound)), "lateral_max": lat,
-            "voltage_max": int(np.ceil(v_bound)), "decay_product_max": decay_product,
-            "current_saturates": bool(c_bound > STATE_MAX), "voltage_saturates": bool(v_bound > STATE_MAX),
-            "ok": bool(ok),
-        })
+        report["stages"].append(layer_bounds(layer, x_max, T))
+        x_max = 1
 
     p_max = int((np.abs(decoder.weights.astype(np.int64)).sum(1) * T + np.abs(decoder.bias)).max())
     index = p_max * int(decoder.index_mult.max()) + (1 << (decoder.index_shift - 1))

@@ -8,9 +8,13 @@ for t = 1..T with c(0) = v(0) = o(0) = 0:
     ff(t) = div_trunc(W x(t), 2^s) + b
     c(t)  = sat(div_trunc(c(t-1) D_a, 4096) + ff(t))
     hard:   r(t) = div_trunc(v(t-1) D_b, 4096) (1 - o(t-1))
-    soft:   r(t) = div_trunc((v(t-1) - THETA o(t-1)) D_b, 4096)
+    soft:   r(t) = div_trunc(v(t-1) D_b, 4096) - R o(t-1)
     v(t)  = sat(r(t) + c(t) + W_N o(t-1))
     o(t)  = [v(t) > THETA]
+
+The soft reset subtracts the decayed threshold R = round(Vth_float * scale * beta) after the decay
+(the float model's beta (V - Vth O) = beta V - beta Vth O), so that it joins the lateral term:
+both are a product of the previous spikes with one matrix, W_N - diag(R).
 
 div_trunc rounds toward zero; sat clips to +-(2^19 - 1) (arith.py). All integers are int32; the
 bound analysis (exporters/bounds.py) proves that no intermediate leaves int32. W x(t) is computed
@@ -25,7 +29,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .arith import DECAY_ONE, STATE_MAX
+from .arith import DECAY_BITS, DECAY_ONE, STATE_MAX, div_trunc_pow2, saturate
 
 TOPOLOGIES = ("none", "full", "band")
 RESETS = ("hard", "soft")
@@ -54,6 +58,7 @@ class IntegerLIF:
     reset: str                     # "hard" | "soft"
     scale: np.ndarray              # float32 (N,): integer units per float unit (for verification)
     input_shift: int = 0           # s
+    reset_decrement: np.ndarray | None = None  # int32 (N,): R, soft reset only
     lateral_topology: str = "none"
     lateral_k: int = 0
     lateral_weights: np.ndarray | None = None  # int8 (N, N)
@@ -74,6 +79,9 @@ class IntegerLIF:
             (np.all(np.abs(self.bias) <= STATE_MAX) and np.all(self.threshold <= STATE_MAX),
              "bias and threshold must fit the state width"),
             (self.exact_dtype in ("float32", "float64"), "exact_dtype must be float32 or float64"),
+            (self.reset == "hard" or (self.reset_decrement is not None and self.reset_decrement.shape == (n,)
+                                      and np.all(self.reset_decrement >= 0)),
+             "a soft-reset layer needs a non-negative reset_decrement per neuron"),
         ]
         if self.lateral_topology != "none":
             w = self.lateral_weights
@@ -102,60 +110,76 @@ class IntegerLIF:
         return self.lateral_k if self.lateral_topology == "band" else 0
 
     @cached_property
+    def saturation_reachable(self) -> tuple[bool, bool]:
+        """Whether current and voltage can reach the saturation limit (else clipping is a no-op, skipped)."""
+        from .bounds import layer_bounds
+
+        b = layer_bounds(self, x_max=1 << self.input_shift if self.input_shift else 1, timesteps=None)
+        return b["current_saturates"], b["voltage_saturates"]
+
+    @cached_property
     def _weights_t(self) -> np.ndarray:
         return np.ascontiguousarray(self.weights.T, dtype=self.exact_dtype)
 
     @cached_property
-    def _lateral_t(self) -> np.ndarray | None:
-        if self.lateral_weights is None or self.lateral_topology == "none":
-            return None
-        return np.ascontiguousarray(self.lateral_weights.T, dtype=np.float32)
+    def spike_matrix(self) -> np.ndarray | None:
+        """(W_N - diag(R))^T as float32: what the previous spikes add to v (lateral and soft reset)."""
+        n = self.size
+        m = np.zeros((n, n), np.float32)
+        if self.lateral_topology != "none":
+            m += self.lateral_weights
+        if self.reset == "soft":
+            m[np.arange(n), np.arange(n)] -= self.reset_decrement
+        return np.ascontiguousarray(m.T) if m.any() else None
 
     def feedforward(self, x: np.ndarray) -> np.ndarray:
-        """ff(t) for all timesteps: (T, B, M) int32 -> (T, B, N) int32."""
+        """ff(t) for all timesteps: (T, B, M) spikes or stimulation -> (T, B, N) int32."""
         T, B, M = x.shape
         if T > 1 and x.strides[0] == 0:  # graded input, identical at every timestep
             return np.broadcast_to(self.feedforward(x[:1]), (T, B, self.size))
-        acc = (x.reshape(T * B, M).astype(self.exact_dtype) @ self._weights_t).astype(np.int32)
+        acc = (x.reshape(T * B, M).astype(self.exact_dtype, copy=False) @ self._weights_t).astype(np.int32)
         if self.input_shift:
-            q = np.abs(acc) >> self.input_shift
-            acc = np.where(acc < 0, -q, q)
-        return (acc + self.bias).reshape(T, B, self.size)
+            acc = div_trunc_pow2(acc, self.input_shift)
+        acc += self.bias
+        return acc.reshape(T, B, self.size)
 
     def run(self, x: np.ndarray, record: bool = False):
-        """(T, B, M) int32 inputs -> spikes (T, B, N) int32; with `record` also (v, c), both (T, B, N)."""
+        """(T, B, M) inputs -> spikes (T, B, N) float32 0/1; with `record` also v and c, (T, B, N) int32.
+
+        Spikes come out as float32 because the next stage multiplies them in float32 (exactly).
+        """
         ff = self.feedforward(x)
         T, B, N = ff.shape
-        spikes = np.zeros((T, B, N), np.int32)
+        spikes = np.zeros((T, B, N), np.float32)
         volts = np.empty((T, B, N), np.int32) if record else None
         currents = np.empty((T, B, N), np.int32) if record else None
         c = np.zeros((B, N), np.int32)
         v = np.zeros((B, N), np.int32)
-        o = np.zeros((B, N), np.int32)
-        da, db, theta = self.current_decay, self.voltage_decay, self.threshold
-        lat = self._lateral_t
+        da, db, theta = np.int32(self.current_decay), np.int32(self.voltage_decay), self.threshold
+        m = self.spike_matrix
+        hard = self.reset == "hard"
+        clip_c, clip_v = self.saturation_reachable
         for t in range(T):
-            c = _decay(c, da) + ff[t]
-            np.clip(c, -STATE_MAX, STATE_MAX, out=c)
-            if self.reset == "hard":
-                r = _decay(v, db) * (1 - o)
-            else:
-                r = _decay(v - theta * o, db)
-            v = r + c
-            if lat is not None and t > 0:
-                v += (o.astype(np.float32) @ lat).astype(np.int32)
-            np.clip(v, -STATE_MAX, STATE_MAX, out=v)
-            o = spikes[t]
-            np.greater(v, theta, out=o)
+            c = _decay(c, da)
+            c += ff[t]
+            if clip_c:
+                saturate(c)
+            v = _decay(v, db)
+            if t > 0:
+                o = spikes[t - 1]
+                if hard:
+                    v *= (1.0 - o).astype(np.int32)
+                if m is not None:
+                    np.add(v, o @ m, out=v, casting="unsafe")  # integer-valued float32 sums (exact)
+            v += c
+            if clip_v:
+                saturate(v)
+            np.greater(v, theta, out=spikes[t])
             if record:
                 volts[t], currents[t] = v, c
         return (spikes, volts, currents) if record else spikes
 
 
 def _decay(x: np.ndarray, d: int) -> np.ndarray:
-    """div_trunc(x * d, 4096) for int32 x; exact because |x| <= 2^19 - 1 (see arith.py)."""
-    if d == DECAY_ONE:
-        return x.copy()
-    p = x * np.int32(d)
-    q = np.abs(p) >> 12
-    return np.where(p < 0, -q, q)
+    """div_trunc(x * d, 4096) for int32 x; x * d fits int32 because |x| <= 2^19 - 1 (see arith.py)."""
+    return div_trunc_pow2(x * np.int32(d), DECAY_BITS)
