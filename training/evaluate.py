@@ -42,6 +42,7 @@ def run_episode(policy, env, seed: int, max_steps: int) -> tuple[float, int]:
 
 def torch_policy(actor: torch.nn.Module):
     """Wrap an actor as numpy obs -> numpy action at batch 1."""
+    @torch.no_grad()
     def act(obs: np.ndarray) -> np.ndarray:
         return actor(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))[0].numpy()
     return act

@@ -1,0 +1,142 @@
+"""`lisan-export`: a trained actor checkpoint to a fixed-point netlist and integer ONNX (or float ONNX)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from lisan_deploy.cli import run_main
+from lisan_deploy.errors import LisanError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lisan-export",
+        description="Convert a lisan-deploy actor checkpoint into a fixed-point spiking netlist (JSON) and an "
+                    "integer ONNX model (--int8 or --bits N), or into a float ONNX model (no --int8/--bits).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("checkpoint", help="actor checkpoint written by lisan-train or lisan-import (.pt)")
+    p.add_argument("--int8", action="store_true", help="export the fixed-point model with 8-bit weights")
+    p.add_argument("--bits", type=int, default=None, help="export the fixed-point model with N-bit weights (2..8)")
+    p.add_argument("--out-dir", default=None, help="directory for the outputs (default: beside the checkpoint)")
+    p.add_argument("--name", default=None, help="base name of the outputs (default: the checkpoint's stem)")
+    p.add_argument("--no-onnx", action="store_true", help="write the netlist only, no integer ONNX model")
+    p.add_argument("--calibration-episodes", type=int, default=2,
+                   help="episodes of the float actor in its environment whose observations calibrate the "
+                        "spike and energy statistics (0: use --calibration-obs)")
+    p.add_argument("--calibration-obs", default=None, help="a .npy file of observations (N, obs_dim) to calibrate on")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first calibration episode")
+    p.add_argument("--max-steps", type=int, default=1000, help="step cap of a calibration episode")
+    p.add_argument("--quiet", action="store_true", help="print only the output paths")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.int8 and args.bits not in (None, 8):
+        raise LisanError("--int8 means --bits 8; give one of them")
+    bits = 8 if args.int8 else args.bits
+
+    import numpy as np
+
+    from lisan_deploy.atomic import write_bytes_atomic
+    from lisan_deploy.netlist import save_netlist
+    from runtime.engine import Engine
+    from training.checkpoint import load_actor
+
+    from .calibrate import rollout_observations, spike_statistics
+    from .float_spec import spec_from_actor
+    from .netlist_export import build_netlist, file_sha256
+
+    ckpt_path = Path(args.checkpoint)
+    actor, ckpt = load_actor(ckpt_path)
+    spec = spec_from_actor(actor)
+    out_dir = Path(args.out_dir) if args.out_dir else ckpt_path.parent
+    stem = args.name or ckpt_path.stem
+    written = []
+
+    if bits is None:
+        from .onnx_float import build_float_onnx
+
+        path = out_dir / f"{stem}.float.onnx"
+        write_bytes_atomic(path, build_float_onnx(spec).SerializeToString())
+        print(path)
+        return 0
+
+    provenance = {"preset": spec.config.preset, "env_id": ckpt["env_id"], "checkpoint_sha256": file_sha256(ckpt_path),
+                  "checkpoint": ckpt_path.name, "train_step": int(ckpt["step"])}
+    netlist = build_netlist(spec, bits, provenance)
+
+    # Calibration: the float actor's own rollouts unless observations are given.
+    if args.calibration_obs:
+        obs = np.load(args.calibration_obs)
+        source = f"file {Path(args.calibration_obs).name}"
+    elif args.calibration_episodes > 0:
+        from training.evaluate import torch_policy
+
+        obs = rollout_observations(torch_policy(actor), ckpt["env_id"], args.calibration_episodes, args.seed,
+                                   args.max_steps)
+        source = f"{args.calibration_episodes} float-actor episodes of {ckpt['env_id']} from seed {args.seed}"
+    else:
+        raise LisanError("no calibration data: give --calibration-episodes N > 0 or --calibration-obs FILE")
+    engine = Engine(netlist)
+    result = engine.run(obs)
+    stats = spike_statistics(netlist, result, spec.config.hidden, source)
+    from .fidelity import open_loop_fidelity
+
+    stats["fidelity_on_calibration"] = open_loop_fidelity(actor, engine, obs)
+    netlist = netlist.with_meta(stats=stats)
+
+    tag = f"int{bits}"
+    net_path = out_dir / f"{stem}.{tag}.netlist.json"
+    doc = save_netlist(netlist, net_path)
+    written.append(net_path)
+    if not args.no_onnx:
+        from .onnx_int import build_integer_onnx
+
+        onnx_path = out_dir / f"{stem}.{tag}.onnx"
+        write_bytes_atomic(onnx_path, build_integer_onnx(netlist).SerializeToString())
+        written.append(onnx_path)
+    if not args.quiet:
+        print(summary_table(netlist, doc["content_hash"]))
+    for path in written:
+        print(path)
+    return 0
+
+
+def summary_table(netlist, content_hash: str) -> str:
+    s = netlist.stats
+    lines = [f"netlist {content_hash[:19]}  {netlist.provenance['preset']} on {netlist.provenance['env_id']}, "
+             f"{netlist.weight_bits}-bit weights, T={netlist.timesteps}, calibrated on {s['calibration']['inferences']} "
+             f"observations ({s['calibration']['source']})",
+             f"{'stage':<18}{'neurons':>8}{'synapses':>10}{'bits':>6}{'spikes/inf':>12}{'SynOps/inf':>12}{'MACs/inf':>10}"]
+    for r in s["stages"]:
+        bits = netlist.weight_bits if r["synapses"] else ""
+        lines.append(f"{r['stage']:<18}{r['neurons']:>8}{r['synapses']:>10}{bits:>6}{r['spikes_per_inference']:>12.1f}"
+                     f"{r['synops_per_inference']:>12.1f}{r['macs_per_inference']:>10.0f}")
+    t = s["totals_per_inference"]
+    lines.append(f"{'total':<18}{'':>8}{'':>10}{'':>6}{'':>12}{t['synops']:>12.1f}{t['macs']:>10.0f}")
+    for name, e in s["energy"].items():
+        lines.append(f"energy [{name}]: SNN {e['snn_pj_per_inference'] / 1000:.2f} nJ/inference; dense ANN "
+                     f"{s['ann']['macs_per_inference']} MACs: fp32 {e['ann_fp32_pj_per_inference'] / 1000:.2f} nJ, "
+                     f"int8 {e['ann_int8_pj_per_inference'] / 1000:.2f} nJ")
+    f = s.get("fidelity_on_calibration")
+    if f:
+        agree = ", ".join(f"{r['layer']} {100 * r['agreement']:.2f}%" for r in f["layers"])
+        lines.append(f"spike agreement with the float actor: {agree}; action error mean "
+                     f"{f['action_error_mean']:.4f}, max {f['action_error_max']:.4f}")
+    ok = "no intermediate can overflow int32" if netlist.bounds["ok"] else "OVERFLOW POSSIBLE"
+    sat = ", ".join(netlist.bounds["saturating"]) or "none"
+    lines.append(f"bound analysis: {ok}; stages that can saturate: {sat}")
+    return "\n".join(lines)
+
+
+def entry() -> int:
+    return run_main("lisan-export", main)
+
+
+if __name__ == "__main__":
+    sys.exit(entry())

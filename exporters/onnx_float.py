@@ -1,0 +1,83 @@
+"""A float32 ONNX model of the float actor, for comparison with the integer model.
+
+The same equations as training/ (encoders.py, neurons.py, decoder.py), written with ONNX float ops;
+it is built from the actor's parameters rather than traced, so it needs no torch exporter.
+Inputs `obs` float32 (batch, obs_dim); outputs `action` and, per layer, `spikes_l` (T, batch, N).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+
+from lisan_deploy.config import OBS_NORM_EPS
+
+from .float_spec import FloatActorSpec
+from .onnx_graph import FLOAT, GraphBuilder
+
+
+def _f32(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.float32)
+
+
+def build_float_onnx(spec: FloatActorSpec) -> onnx.ModelProto:
+    cfg = spec.config
+    g = GraphBuilder("lisan_float_actor")
+    T = cfg.timesteps
+    obs = g.input("obs", FLOAT, ["batch", cfg.obs_dim])
+    z = obs
+    if cfg.obs_norm:  # z = clip((x - mean) / sqrt(var + eps), -clip, clip)
+        z = g.op("Div", g.op("Sub", z, g.const(_f32(spec.obs_mean), "obs_mean")),
+                 g.const(_f32(np.sqrt(spec.obs_var + OBS_NORM_EPS)), "obs_std"))
+        z = g.op("Clip", z, g.const(_f32(-cfg.obs_clip)), g.const(_f32(cfg.obs_clip)))
+    # A = exp(-0.5 (z - mu)^2 / sigma^2)
+    diff = g.op("Sub", g.op("Unsqueeze", z, g.const(np.array([2], np.int64))), g.const(_f32(spec.enc_mean), "enc_mean"))
+    a = g.op("Exp", g.op("Div", g.op("Mul", g.op("Mul", diff, diff), g.const(_f32(-0.5))),
+                         g.const(_f32(spec.enc_std ** 2), "enc_var")))
+    a = g.op("Reshape", a, g.const(np.array([-1, cfg.in_pop_dim], np.int64)))
+    if cfg.coding == "pop":
+        inputs = [a] * T
+    else:
+        inputs, u, theta = [], None, g.const(_f32(cfg.encoder_threshold))
+        for _ in range(T):
+            u = a if u is None else g.op("Add", u, a)
+            s = g.op("Cast", g.op("Greater", u, theta), to=FLOAT)
+            u = g.op("Sub", u, g.op("Mul", s, theta))
+            inputs.append(s)
+    ca, cb, vth = g.const(_f32(cfg.current_decay)), g.const(_f32(cfg.voltage_decay)), g.const(_f32(cfg.threshold))
+    one = g.const(_f32(1.0))
+    for li, layer in enumerate(spec.layers):
+        w = g.const(_f32(layer.weight.T), f"w{li}")
+        b = g.const(_f32(layer.bias), f"b{li}")
+        lat = g.const(_f32(layer.lateral.T), f"lat{li}") if layer.lateral is not None else None
+        c = v = s = None
+        spikes = []
+        for t in range(T):
+            ff = g.op("Add", g.op("MatMul", inputs[t], w), b)
+            c = ff if c is None else g.op("Add", g.op("Mul", c, ca), ff)
+            if v is None:
+                v = c
+            else:
+                if cfg.reset == "hard":
+                    r = g.op("Mul", g.op("Mul", v, cb), g.op("Sub", one, s))
+                else:
+                    r = g.op("Mul", g.op("Sub", v, g.op("Mul", s, vth)), cb)
+                v = g.op("Add", r, c)
+                if lat is not None:
+                    v = g.op("Add", v, g.op("MatMul", s, lat))
+            s = g.op("Cast", g.op("Greater", v, vth), to=FLOAT)
+            spikes.append(s)
+        inputs = spikes
+        axis0 = g.const(np.array([0], np.int64))
+        g.output(g.op("Concat", *[g.op("Unsqueeze", x, axis0) for x in spikes], axis=0), f"spikes_{li}", FLOAT,
+                 [T, "batch", len(layer.bias)])
+    counts = inputs[0]
+    for s in inputs[1:]:
+        counts = g.op("Add", counts, s)
+    rates = g.op("Reshape", g.op("Div", counts, g.const(_f32(T))),
+                 g.const(np.array([-1, cfg.act_dim, cfg.decoder_pop], np.int64)))
+    pre = g.op("Add", g.op("ReduceSum", g.op("Mul", rates, g.const(_f32(spec.dec_weight), "dec_w")),
+                           g.const(np.array([-1], np.int64)), keepdims=0), g.const(_f32(spec.dec_bias), "dec_b"))
+    action = g.op("Mul", g.op("Tanh", pre), g.const(_f32(cfg.act_limit)))
+    g.output(action, "action", FLOAT, ["batch", cfg.act_dim])
+    return g.model("lisan-deploy float spiking actor", {"format": "lisan-float-onnx", "preset": cfg.preset})
