@@ -74,12 +74,17 @@ def build_integer_onnx(netlist: Netlist, debug_outputs: bool = True) -> onnx.Mod
         if graded:  # ff = div_trunc(W A, 2^s) + b, once: the input is the same at every step
             w = g.const(np.ascontiguousarray(layer.weights.T.astype(np.int32)), f"{layer.name}_weights")
             acc = g.op("MatMul", inputs[0], w)
+            if layer.weight_shift:
+                acc = g.op("Mul", acc, g.const(_i32(1 << layer.weight_shift)))
             if layer.input_shift:
                 acc = g.op("Div", acc, g.const(_i32(1 << layer.input_shift)))
             ff = [g.op("Add", acc, bias)] * T
         else:  # ff = W x + b with x binary: uint8 spikes x int8 weights
             w = g.const(np.ascontiguousarray(layer.weights.T), f"{layer.name}_weights")
-            ff = [g.op("Add", g.op("MatMulInteger", g.op("Cast", x, to=UINT8), w), bias) for x in inputs]
+            ff = [g.op("MatMulInteger", g.op("Cast", x, to=UINT8), w) for x in inputs]
+            if layer.weight_shift:
+                ff = [g.op("Mul", f, g.const(_i32(1 << layer.weight_shift))) for f in ff]
+            ff = [g.op("Add", f, bias) for f in ff]
         graded = False
         da, db = g.const(_i32(layer.current_decay)), g.const(_i32(layer.voltage_decay))
         theta = g.const(layer.threshold, f"{layer.name}_threshold")
@@ -101,8 +106,11 @@ def build_integer_onnx(netlist: Netlist, debug_outputs: bool = True) -> onnx.Mod
                     r = g.op("Mul", r, g.op("Sub", g.const(_i32(1)), s))
                 else:                      # r = div_trunc(v D_b, 4096) - R o
                     r = g.op("Sub", r, g.op("Mul", s, dec_r))
-                if lat is not None:        # + W_N o(t-1)
-                    r = g.op("Add", r, g.op("MatMulInteger", g.op("Cast", s, to=UINT8), lat))
+                if lat is not None:        # + W_N o(t-1) 2^K
+                    latsum = g.op("MatMulInteger", g.op("Cast", s, to=UINT8), lat)
+                    if layer.weight_shift:
+                        latsum = g.op("Mul", latsum, g.const(_i32(1 << layer.weight_shift)))
+                    r = g.op("Add", r, latsum)
                 v = g.op("Add", r, c)
             v = g.op("Clip", v, *smax)
             s = g.op("Cast", g.op("Greater", v, theta), to=INT32)

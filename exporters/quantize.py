@@ -13,7 +13,8 @@ import numpy as np
 from lisan_deploy.config import ActorConfig
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint import GaussianEncoder, IntegerDecoder, IntegerLIF, ObservationQuantizer
-from lisan_deploy.fixedpoint.arith import ACTION_FRAC_BITS, INT32_MAX, quantize_decay, symmetric_limit
+from lisan_deploy.fixedpoint.arith import ACTION_FRAC_BITS, INT32_MAX, STATE_MAX, quantize_decay, symmetric_limit
+from lisan_deploy.fixedpoint.bounds import layer_bounds
 from lisan_deploy.fixedpoint.lif import lateral_mask
 from lisan_deploy.config import OBS_NORM_EPS as EPS
 
@@ -23,6 +24,7 @@ OBS_FRAC_BITS = 10         # F: the normalised observation in steps of 2^-10
 STIM_BITS = 12             # E: encoder stimulation 1.0 = 4096
 GAUSS_TABLE_FRAC_BITS = 8  # G: Gaussian table index in steps of sigma / 256
 TANH_TABLE_FRAC_BITS = 8   # tanh table index in steps of 1/256
+MAX_WEIGHT_SHIFT = 8       # largest weight exponent K tried per layer
 TANH_TABLE_RANGE = 6       # tanh table covers [-6, 6]; tanh(6) rounds to 1.0 at 14 fraction bits
 
 
@@ -74,26 +76,40 @@ def neuron_scales(weight: np.ndarray, bias: np.ndarray, lateral: np.ndarray | No
     return symmetric_limit(bits) / np.maximum(m, 1e-12)
 
 
-def quantize_layer(name: str, layer: FloatLayer, cfg: ActorConfig, bits: int, input_shift: int = 0) -> IntegerLIF:
+def quantize_layer(name: str, layer: FloatLayer, cfg: ActorConfig, bits: int, input_shift: int = 0,
+                   weight_shift: int | None = None) -> IntegerLIF:
+    """One spiking layer. Weights: `bits`-bit mantissas at one scale s_i per target neuron. State,
+    bias and threshold count in units of 1 / (s_i 2^K); K (the weight exponent) is, unless given,
+    the largest in 0..MAX_WEIGHT_SHIFT for which the bound analysis shows no saturation."""
+    if weight_shift is None:
+        for k in range(MAX_WEIGHT_SHIFT, -1, -1):
+            candidate = quantize_layer(name, layer, cfg, bits, input_shift, k)
+            b = layer_bounds(candidate, 1 << input_shift if input_shift else 1, cfg.timesteps)
+            if k == 0 or not (b["current_saturates"] or b["voltage_saturates"]):
+                return candidate
     scale = neuron_scales(layer.weight, layer.bias, layer.lateral, bits)
+    state_scale = scale * (1 << weight_shift)
     limit = symmetric_limit(bits)
     q = lambda w: np.clip(np.rint(w * scale[:, None]), -limit, limit).astype(np.int8)  # noqa: E731
-    threshold = np.rint(cfg.threshold * scale).astype(np.int64)
-    if np.any(threshold < 1) or np.any(threshold > 2 ** 19 - 1):
+    threshold = np.rint(cfg.threshold * state_scale).astype(np.int64)
+    if np.any(threshold < 1) or np.any(threshold > STATE_MAX):
         raise LisanError(f"layer {name}: thresholds do not fit the state width at this scale")
     lat = None
     if layer.lateral is not None:
         lat = q(layer.lateral)
         lat[~lateral_mask(lat.shape[0], cfg.lateral, cfg.lateral_k)] = 0
+    decrement = None
+    if cfg.reset == "soft":
+        decrement = np.rint(cfg.threshold * state_scale * cfg.voltage_decay).astype(np.int32)
+    weights = q(layer.weight)
     return IntegerLIF(
-        name=name, weights=q(layer.weight), bias=np.rint(layer.bias * scale).astype(np.int32),
+        name=name, weights=weights, bias=np.rint(layer.bias * state_scale).astype(np.int32),
         threshold=threshold.astype(np.int32), current_decay=quantize_decay(cfg.current_decay),
-        voltage_decay=quantize_decay(cfg.voltage_decay), reset=cfg.reset, scale=scale.astype(np.float32),
-        input_shift=input_shift,
-        reset_decrement=np.rint(cfg.threshold * scale * cfg.voltage_decay).astype(np.int32) if cfg.reset == "soft" else None,
+        voltage_decay=quantize_decay(cfg.voltage_decay), reset=cfg.reset, scale=state_scale.astype(np.float32),
+        input_shift=input_shift, weight_shift=weight_shift, reset_decrement=decrement,
         lateral_topology=cfg.lateral if lat is not None else "none",
         lateral_k=cfg.lateral_k if cfg.lateral == "band" else 0, lateral_weights=lat,
-        exact_dtype="float32" if _max_row_sum(q(layer.weight), 1 << input_shift) < 2 ** 24 else "float64",
+        exact_dtype="float32" if _max_row_sum(weights, 1 << input_shift) < 2 ** 24 else "float64",
     )
 
 

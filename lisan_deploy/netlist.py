@@ -119,6 +119,7 @@ def _layer_to_dict(layer: IntegerLIF) -> dict:
             "fan_in": layer.fan_in, "weights": encode_array(layer.weights), "bias": encode_array(layer.bias),
             "threshold": encode_array(layer.threshold), "current_decay": layer.current_decay,
             "voltage_decay": layer.voltage_decay, "input_shift": layer.input_shift,
+            "weight_shift": layer.weight_shift,
             "reset_decrement": encode_array(layer.reset_decrement) if layer.reset == "soft" else None,
             "scale": encode_array(layer.scale), "lateral": lateral, "exact_dtype": layer.exact_dtype}
 
@@ -130,6 +131,7 @@ def _layer_from_dict(d: dict) -> IntegerLIF:
         name=d["name"], weights=_arr(d, "weights", where), bias=_arr(d, "bias", where),
         threshold=_arr(d, "threshold", where), current_decay=d["current_decay"], voltage_decay=d["voltage_decay"],
         reset=d["reset"], scale=_arr(d, "scale", where), input_shift=d["input_shift"],
+        weight_shift=d["weight_shift"],
         reset_decrement=_arr(d, "reset_decrement", where) if d["reset"] == "soft" else None,
         lateral_topology=lat["topology"], lateral_k=lat["k"],
         lateral_weights=_arr(lat, "weights", where + " lateral") if lat["topology"] != "none" else None,

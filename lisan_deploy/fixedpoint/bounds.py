@@ -26,20 +26,21 @@ def layer_bounds(layer, x_max: int, timesteps: int | None) -> dict:
     """Bounds of one IntegerLIF layer for inputs in [0, x_max] over `timesteps` steps (None: any)."""
     w = np.abs(layer.weights.astype(np.int64))
     acc = int(w.sum(1).max()) * x_max
-    ff = (acc >> layer.input_shift) + int(np.abs(layer.bias).max())
+    shifted = acc << layer.weight_shift
+    ff = (shifted >> layer.input_shift) + int(np.abs(layer.bias).max())
     c_bound = ff * _geometric(layer.current_decay / DECAY_ONE, timesteps)
     lat = 0
     if layer.lateral_weights is not None:
-        lat = int(np.abs(layer.lateral_weights.astype(np.int64)).sum(1).max())
+        lat = int(np.abs(layer.lateral_weights.astype(np.int64)).sum(1).max()) << layer.weight_shift
     # |v(t) - THETA o(t)| <= |v(t)| (a spike needs v > THETA > 0), so the reset never grows |v|.
     v_bound = (min(c_bound, STATE_MAX) + lat) * _geometric(layer.voltage_decay / DECAY_ONE, timesteps)
     decay_product = STATE_MAX * DECAY_ONE
     pre_saturation_sum = 3 * STATE_MAX
-    ok = (acc < FLOAT_EXACT[layer.exact_dtype] and acc <= INT32_MAX and lat < 2 ** 24
+    ok = (acc < FLOAT_EXACT[layer.exact_dtype] and shifted <= INT32_MAX and lat < 2 ** 24
           and decay_product <= INT32_MAX and pre_saturation_sum <= INT32_MAX and ff <= INT32_MAX - STATE_MAX)
     finite = lambda x: int(np.ceil(x)) if np.isfinite(x) else None  # noqa: E731
     return {
-        "stage": layer.name, "matmul_dtype": layer.exact_dtype, "accumulator_max": acc,
+        "stage": layer.name, "matmul_dtype": layer.exact_dtype, "accumulator_max": acc, "weight_shift": layer.weight_shift,
         "feedforward_max": ff, "current_max": finite(c_bound), "lateral_max": lat,
         "voltage_max": finite(v_bound), "decay_product_max": decay_product,
         "current_saturates": bool(c_bound > STATE_MAX), "voltage_saturates": bool(v_bound > STATE_MAX),

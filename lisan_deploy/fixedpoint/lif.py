@@ -5,12 +5,15 @@ has its own scale), 12-bit decays D_a, D_b, input shift s (0 for spike inputs; t
 for the graded `pop` coding) and optional int8 lateral weights W_N (N x N, zero outside the topology),
 for t = 1..T with c(0) = v(0) = o(0) = 0:
 
-    ff(t) = div_trunc(W x(t), 2^s) + b
+    ff(t) = div_trunc(W x(t) 2^K, 2^s) + b
     c(t)  = sat(div_trunc(c(t-1) D_a, 4096) + ff(t))
     hard:   r(t) = div_trunc(v(t-1) D_b, 4096) (1 - o(t-1))
     soft:   r(t) = div_trunc(v(t-1) D_b, 4096) - R o(t-1)
-    v(t)  = sat(r(t) + c(t) + W_N o(t-1))
+    v(t)  = sat(r(t) + c(t) + W_N o(t-1) 2^K)
     o(t)  = [v(t) > THETA]
+
+K is the layer's weight exponent (Loihi's shared weight exponent): the int8 weights are mantissas,
+and the state counts in units 2^K finer than a weight step, so that truncating decays cost less.
 
 The soft reset subtracts the decayed threshold R = round(Vth_float * scale * beta) after the decay
 (the float model's beta (V - Vth O) = beta V - beta Vth O), so that it joins the lateral term:
@@ -58,6 +61,7 @@ class IntegerLIF:
     reset: str                     # "hard" | "soft"
     scale: np.ndarray              # float32 (N,): integer units per float unit (for verification)
     input_shift: int = 0           # s
+    weight_shift: int = 0          # K
     reset_decrement: np.ndarray | None = None  # int32 (N,): R, soft reset only
     lateral_topology: str = "none"
     lateral_k: int = 0
@@ -109,13 +113,15 @@ class IntegerLIF:
             return self.size - 1
         return self.lateral_k if self.lateral_topology == "band" else 0
 
-    @cached_property
-    def saturation_reachable(self) -> tuple[bool, bool]:
+    def saturation_reachable(self, timesteps: int) -> tuple[bool, bool]:
         """Whether current and voltage can reach the saturation limit (else clipping is a no-op, skipped)."""
-        from .bounds import layer_bounds
+        cache = self.meta.setdefault("_saturation", {})
+        if timesteps not in cache:
+            from .bounds import layer_bounds
 
-        b = layer_bounds(self, x_max=1 << self.input_shift if self.input_shift else 1, timesteps=None)
-        return b["current_saturates"], b["voltage_saturates"]
+            b = layer_bounds(self, x_max=1 << self.input_shift if self.input_shift else 1, timesteps=timesteps)
+            cache[timesteps] = (b["current_saturates"], b["voltage_saturates"])
+        return cache[timesteps]
 
     @cached_property
     def _weights_t(self) -> np.ndarray:
@@ -127,7 +133,7 @@ class IntegerLIF:
         n = self.size
         m = np.zeros((n, n), np.float32)
         if self.lateral_topology != "none":
-            m += self.lateral_weights
+            m += self.lateral_weights.astype(np.float32) * (1 << self.weight_shift)
         if self.reset == "soft":
             m[np.arange(n), np.arange(n)] -= self.reset_decrement
         return np.ascontiguousarray(m.T) if m.any() else None
@@ -138,6 +144,8 @@ class IntegerLIF:
         if T > 1 and x.strides[0] == 0:  # graded input, identical at every timestep
             return np.broadcast_to(self.feedforward(x[:1]), (T, B, self.size))
         acc = (x.reshape(T * B, M).astype(self.exact_dtype, copy=False) @ self._weights_t).astype(np.int32)
+        if self.weight_shift:
+            acc <<= self.weight_shift
         if self.input_shift:
             acc = div_trunc_pow2(acc, self.input_shift)
         acc += self.bias
@@ -158,7 +166,7 @@ class IntegerLIF:
         da, db, theta = np.int32(self.current_decay), np.int32(self.voltage_decay), self.threshold
         m = self.spike_matrix
         hard = self.reset == "hard"
-        clip_c, clip_v = self.saturation_reachable
+        clip_c, clip_v = self.saturation_reachable(T)
         for t in range(T):
             c = _decay(c, da)
             c += ff[t]
