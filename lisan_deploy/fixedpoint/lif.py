@@ -32,7 +32,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .arith import DECAY_BITS, DECAY_ONE, STATE_MAX, div_trunc_pow2, saturate
+from .arith import DECAY_ONE, STATE_MAX, div_trunc_pow2, saturate
 
 TOPOLOGIES = ("none", "full", "band")
 RESETS = ("hard", "soft")
@@ -129,14 +129,14 @@ class IntegerLIF:
 
     @cached_property
     def spike_matrix(self) -> np.ndarray | None:
-        """(W_N - diag(R))^T as float32: what the previous spikes add to v (lateral and soft reset)."""
+        """(W_N 2^K - diag(R))^T: what the previous spikes add to v (lateral and soft reset)."""
         n = self.size
         m = np.zeros((n, n), np.float32)
         if self.lateral_topology != "none":
             m += self.lateral_weights.astype(np.float32) * (1 << self.weight_shift)
         if self.reset == "soft":
             m[np.arange(n), np.arange(n)] -= self.reset_decrement
-        return np.ascontiguousarray(m.T) if m.any() else None
+        return np.ascontiguousarray(m.T, dtype=np.float64) if m.any() else None
 
     def feedforward(self, x: np.ndarray) -> np.ndarray:
         """ff(t) for all timesteps: (T, B, M) spikes or stimulation -> (T, B, N) int32."""
@@ -152,42 +152,47 @@ class IntegerLIF:
         return acc.reshape(T, B, self.size)
 
     def run(self, x: np.ndarray, record: bool = False):
-        """(T, B, M) inputs -> spikes (T, B, N) float32 0/1; with `record` also v and c, (T, B, N) int32.
+        """(T, B, M) inputs -> spikes (T, B, N) as 0.0/1.0; with `record` also v and c, (T, B, N) int32.
 
-        Spikes come out as float32 because the next stage multiplies them in float32 (exactly).
+        The state is carried in float64 holding integers, which is exact: every value is an integer
+        of magnitude below 2^21, a product with D / 4096 (a 12-bit dyadic fraction) needs at most 33
+        significant bits, truncation and integer sums below 2^53 are exact. It computes the int32
+        equations above bit for bit (the ONNX model, in int32, is tested against it) with half the
+        numpy operations of int32 truncating division.
         """
-        ff = self.feedforward(x)
+        ff = self.feedforward(x).astype(np.float64)
         T, B, N = ff.shape
-        spikes = np.zeros((T, B, N), np.float32)
-        volts = np.empty((T, B, N), np.int32) if record else None
-        currents = np.empty((T, B, N), np.int32) if record else None
-        c = np.zeros((B, N), np.int32)
-        v = np.zeros((B, N), np.int32)
-        da, db, theta = np.int32(self.current_decay), np.int32(self.voltage_decay), self.threshold
+        spikes = np.zeros((T, B, N), np.float64)
+        volts = np.empty((T, B, N), np.float64)
+        currents = np.empty((T, B, N), np.float64)
+        alpha_a, alpha_b = self.current_decay / DECAY_ONE, self.voltage_decay / DECAY_ONE
+        theta = self.threshold.astype(np.float64)
         m = self.spike_matrix
         hard = self.reset == "hard"
         clip_c, clip_v = self.saturation_reachable(T)
         for t in range(T):
-            c = _decay(c, da)
-            c += ff[t]
+            c, v = currents[t], volts[t]
+            if t == 0:
+                c[...] = ff[0]
+                v[...] = c
+            else:
+                np.multiply(currents[t - 1], alpha_a, out=c)
+                np.trunc(c, out=c)
+                c += ff[t]
             if clip_c:
                 saturate(c)
-            v = _decay(v, db)
             if t > 0:
                 o = spikes[t - 1]
+                np.multiply(volts[t - 1], alpha_b, out=v)
+                np.trunc(v, out=v)
                 if hard:
-                    v *= (1.0 - o).astype(np.int32)
+                    v -= v * o
                 if m is not None:
-                    np.add(v, o @ m, out=v, casting="unsafe")  # integer-valued float32 sums (exact)
-            v += c
+                    v += o @ m
+                v += c
             if clip_v:
                 saturate(v)
             np.greater(v, theta, out=spikes[t])
-            if record:
-                volts[t], currents[t] = v, c
-        return (spikes, volts, currents) if record else spikes
-
-
-def _decay(x: np.ndarray, d: int) -> np.ndarray:
-    """div_trunc(x * d, 4096) for int32 x; x * d fits int32 because |x| <= 2^19 - 1 (see arith.py)."""
-    return div_trunc_pow2(x * np.int32(d), DECAY_BITS)
+        if record:
+            return spikes, volts.astype(np.int32), currents.astype(np.int32)
+        return spikes
