@@ -1,0 +1,64 @@
+"""The two deployable forms behind one interface: `run(obs) -> EngineResult` (spikes included).
+
+- `numpy`: runtime/engine.py.
+- `onnx`: the integer ONNX model written by `lisan-export` beside the netlist, run by onnxruntime on
+  the CPU; its metadata must name the netlist's content hash.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lisan_deploy.errors import LisanError
+from lisan_deploy.netlist import Netlist
+
+from .engine import Engine, EngineResult
+
+BACKENDS = ("numpy", "onnx")
+
+
+class OnnxBackend:
+    def __init__(self, netlist: Netlist, content_hash: str, onnx_path: str | Path):
+        try:
+            import onnxruntime as ort
+        except ImportError:
+            raise LisanError("--backend onnx needs onnxruntime (pip install onnxruntime)") from None
+        path = Path(onnx_path)
+        if not path.is_file():
+            raise LisanError(f"integer ONNX model not found: {path} (write it with lisan-export --int8, or give --onnx)")
+        try:
+            self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for a bad file
+            raise LisanError(f"{path}: not a loadable ONNX model ({str(exc).splitlines()[0][:120]})") from None
+        meta = self.session.get_modelmeta().custom_metadata_map
+        if meta.get("netlist_content_hash") != content_hash:
+            raise LisanError(f"{path} was not exported from this netlist (content hash differs)")
+        self.netlist = netlist
+        self.engine = Engine(netlist)  # input checks only
+        n_layers = len(netlist.layers)
+        self.outputs = ["action", "action_int", "obs_int", "encoder", "counts", "pre_activation",
+                        *[f"spikes_{i}" for i in range(n_layers)]]
+
+    def run(self, obs) -> EngineResult:
+        obs = self.engine.check_observation(obs)
+        out = dict(zip(self.outputs, self.session.run(self.outputs, {"obs": obs})))
+        spikes = [out[f"spikes_{i}"] for i in range(len(self.netlist.layers))]
+        return EngineResult(out["action"], out["action_int"], out["obs_int"], out["pre_activation"], out["counts"],
+                            out["encoder"], spikes)
+
+
+def make_backend(name: str, netlist: Netlist, content_hash: str, netlist_path: str | Path,
+                 onnx_path: str | None = None):
+    if name == "numpy":
+        return Engine(netlist)
+    if name == "onnx":
+        default = Path(str(netlist_path).replace(".netlist.json", ".onnx"))
+        return OnnxBackend(netlist, content_hash, onnx_path or default)
+    raise LisanError(f"unknown backend {name!r}: choose one of {', '.join(BACKENDS)}")
+
+
+def pack_spikes(raster: np.ndarray) -> bytes:
+    """A (T, N) 0/1 raster as bits, C order, little bit order (np.unpackbits(..., bitorder='little'))."""
+    return np.packbits(raster.astype(np.uint8, copy=False).ravel(), bitorder="little").tobytes()

@@ -1,0 +1,104 @@
+"""Closed-loop episodes of a fixed-point actor in a Gymnasium task, with optional MCAP logging."""
+
+from __future__ import annotations
+
+import base64
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from lisan_deploy.energy import stage_energy_pj
+from lisan_deploy.synops import count_per_sample
+
+from .backends import pack_spikes
+
+
+@dataclass
+class EpisodeSummary:
+    episode: int
+    seed: int
+    ret: float
+    length: int
+    terminated: bool
+    spikes: int
+    synops: int
+    macs: int
+    energy_nj: float
+
+    @property
+    def spikes_per_action(self) -> float:
+        return self.spikes / max(self.length, 1)
+
+    @property
+    def synops_per_action(self) -> float:
+        return self.synops / max(self.length, 1)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["return"] = d.pop("ret")
+        d.update(spikes_per_action=self.spikes_per_action, synops_per_action=self.synops_per_action)
+        return d
+
+
+def step_counts(netlist, result, energy_model: dict) -> dict:
+    """SynOps, MACs, spikes per layer and energy of one inference (batch 1)."""
+    per_stage = count_per_sample(netlist, result.encoder, result.spikes)
+    synops = int(sum(c["synops"][0] for c in per_stage.values()))
+    macs = int(sum(c["macs"][0] for c in per_stage.values()))
+    energy = sum(stage_energy_pj({k: float(v[0]) for k, v in c.items()}, energy_model) for c in per_stage.values())
+    counts = {"encoder": int(per_stage["encoder"]["spikes"][0])}
+    counts.update({layer.name: int(per_stage[layer.name]["spikes"][0]) for layer in netlist.layers})
+    return {"synops": synops, "macs": macs, "energy_pj": float(energy), "counts": counts}
+
+
+def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger=None, progress=None):
+    """Run one episode per seed; returns a list of EpisodeSummary. `logger`: a runtime.mcap_log.RunLogger."""
+    netlist = backend.netlist
+    dt_ns = int(round(getattr(env.unwrapped, "dt", 0.01) * 1e9))
+    clock = 0  # simulated time across episodes, in steps
+    summaries = []
+    names = ["encoder", *[layer.name for layer in netlist.layers]]
+    for episode, seed in enumerate(seeds):
+        obs, _ = env.reset(seed=int(seed))
+        total = 0.0
+        spikes = synops = macs = 0
+        energy_pj = 0.0
+        terminated = False
+        steps = 0
+        while steps < max_steps:
+            result = backend.run(obs[None])
+            action = result.action[0]
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            truncated = truncated or steps + 1 >= max_steps
+            c = step_counts(netlist, result, energy_model)
+            spikes += sum(c["counts"][n] for n in names[1:])
+            synops += c["synops"]
+            macs += c["macs"]
+            energy_pj += c["energy_pj"]
+            total += float(reward)
+            if logger is not None:
+                t = clock * dt_ns
+                logger.write("/step", t, {
+                    "episode": episode, "step": steps, "obs": obs.tolist(), "obs_int": result.obs_int[0].tolist(),
+                    "action": action.tolist(), "action_int": result.action_int[0].tolist(), "reward": float(reward),
+                    "terminated": bool(terminated), "truncated": bool(truncated)})
+                rasters = [result.encoder[:, 0]] + [s[:, 0] for s in result.spikes]
+                logger.write("/spikes", t, {
+                    "episode": episode, "step": steps,
+                    "layers": [{"name": n, "timesteps": int(r.shape[0]), "neurons": int(r.shape[1]),
+                                "bits": base64.b64encode(pack_spikes(r)).decode("ascii"), "count": c["counts"][n]}
+                               for n, r in zip(names, rasters) if n != "encoder" or netlist.encoder.coding != "pop"],
+                    "counts": c["counts"], "synops": c["synops"], "macs": c["macs"], "energy_pj": round(c["energy_pj"], 3)})
+            obs = next_obs
+            steps += 1
+            clock += 1
+            if progress is not None:
+                progress(1)
+            if terminated or truncated:
+                break
+        summary = EpisodeSummary(episode, int(seed), total, steps, bool(terminated), spikes, synops, macs,
+                                 energy_pj / 1000.0)
+        if logger is not None:
+            logger.write("/episode", clock * dt_ns, dict(summary.to_dict(), energy_model=energy_model["name"]))
+        summaries.append(summary)
+    return summaries

@@ -1,0 +1,93 @@
+"""The MCAP log of a closed-loop run (layout: docs/mcap-log.md).
+
+JSON messages on channels with `jsonschema` schemas (Foxglove plots them), log times in nanoseconds
+of simulated time, monotonic across episodes. The netlist travels as an attachment and the run's
+identity as metadata, so one file is enough to verify and report on the run. Chunks are written as
+they fill (zstd), so a killed process leaves every complete chunk readable.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from lisan_deploy import __version__
+
+PROFILE = "lisan-run"
+LIBRARY = f"lisan-deploy/{__version__}"
+
+_num_array = {"type": "array", "items": {"type": "number"}}
+_int_array = {"type": "array", "items": {"type": "integer"}}
+SCHEMAS = {
+    "/step": ("lisan.Step", {
+        "type": "object",
+        "description": "One environment step of the fixed-point actor.",
+        "properties": {
+            "episode": {"type": "integer"}, "step": {"type": "integer"},
+            "obs": _num_array, "obs_int": _int_array, "action": _num_array, "action_int": _int_array,
+            "reward": {"type": "number"}, "terminated": {"type": "boolean"}, "truncated": {"type": "boolean"},
+        },
+        "required": ["episode", "step", "obs", "obs_int", "action", "action_int", "reward", "terminated", "truncated"],
+    }),
+    "/spikes": ("lisan.Spikes", {
+        "type": "object",
+        "description": "Every layer's spike raster of one action (T x N bits, C order, little bit order, base64).",
+        "properties": {
+            "episode": {"type": "integer"}, "step": {"type": "integer"},
+            "layers": {"type": "array", "items": {"type": "object", "properties": {
+                "name": {"type": "string"}, "timesteps": {"type": "integer"}, "neurons": {"type": "integer"},
+                "bits": {"type": "string", "contentEncoding": "base64"}, "count": {"type": "integer"}}}},
+            "counts": {"type": "object", "additionalProperties": {"type": "integer"}},
+            "synops": {"type": "integer"}, "macs": {"type": "integer"}, "energy_pj": {"type": "number"},
+        },
+        "required": ["episode", "step", "layers", "counts", "synops"],
+    }),
+    "/episode": ("lisan.Episode", {
+        "type": "object",
+        "description": "Totals of one episode.",
+        "properties": {
+            "episode": {"type": "integer"}, "seed": {"type": "integer"}, "return": {"type": "number"},
+            "length": {"type": "integer"}, "terminated": {"type": "boolean"}, "spikes": {"type": "integer"},
+            "synops": {"type": "integer"}, "macs": {"type": "integer"}, "energy_nj": {"type": "number"},
+            "energy_model": {"type": "string"},
+        },
+        "required": ["episode", "seed", "return", "length", "spikes", "synops"],
+    }),
+}
+
+
+class RunLogger:
+    """Writes one run. Use as a context manager: the file is finished on exit, Ctrl-C included."""
+
+    def __init__(self, path: str | Path, netlist_json: bytes, metadata: dict[str, str]):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        # Small chunks: a killed run loses at most one chunk (about a second of simulated time).
+        self.writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        self.writer.start(profile=PROFILE, library=LIBRARY)
+        self.channels = {}
+        for topic, (name, schema) in SCHEMAS.items():
+            sid = self.writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            self.channels[topic] = self.writer.register_channel(topic, "json", sid)
+        self.writer.add_metadata("lisan-run", {k: str(v) for k, v in metadata.items()})
+        self.writer.add_attachment(0, 0, "netlist.json", "application/json", netlist_json)
+        self._closed = False
+
+    def write(self, topic: str, log_time_ns: int, message: dict) -> None:
+        data = json.dumps(message, separators=(",", ":")).encode()
+        self.writer.add_message(self.channels[topic], log_time_ns, data, log_time_ns)
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self.writer.finish()
+            self._file.close()
+
+    def __enter__(self) -> "RunLogger":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
