@@ -1,0 +1,136 @@
+"""`lisan-inspect`: what is in a lisan-run MCAP log (the `mcap info` / `mcap cat` of this toolkit)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Sequence
+
+import numpy as np
+
+from lisan_deploy.cli import run_main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lisan-inspect",
+        description="Summarise a lisan-run MCAP log: channels, message counts, schemas, time span, compression, "
+                    "completeness, episode returns, firing rate per layer, SynOps and energy per episode.")
+    p.add_argument("log", help="MCAP file written by lisan-run")
+    p.add_argument("--topic", default=None, help="print this channel's messages as JSON lines (like `mcap cat`)")
+    p.add_argument("--plot", default=None, help="write a PNG of actions, rewards and firing rates over time")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    return p
+
+
+def summarize(log) -> dict:
+    counts = {}
+    for topic, msgs in log.messages.items():
+        counts[topic] = len(msgs)
+    times = [t for msgs in log.messages.values() for t, _ in msgs]
+    channels = [{"topic": topic, "messages": counts.get(topic, 0), "encoding": enc,
+                 "schema": log.schemas.get(sid, ("?",))[0]} for topic, enc, sid in log.channels.values()]
+    rates = {}
+    for m in log.topic("/spikes"):
+        for layer in m["layers"]:
+            rates.setdefault(layer["name"], []).append(layer["count"] / (layer["timesteps"] * layer["neurons"]))
+    return {
+        "file": str(log.path), "bytes": log.size, "complete": log.complete, "problem": log.problem,
+        "profile": log.profile, "library": log.library, "compression": sorted(log.compression), "chunks": log.chunks,
+        "time_span_s": [min(times) / 1e9, max(times) / 1e9] if times else None,
+        "channels": channels, "attachments": sorted(log.attachments), "metadata": log.metadata,
+        "episodes": log.topic("/episode"),
+        "firing_rate": {name: float(np.mean(r)) for name, r in rates.items()},
+    }
+
+
+def print_summary(s: dict) -> None:
+    state = "complete" if s["complete"] else f"TRUNCATED ({s['problem'] or 'no footer'}): complete chunks recovered"
+    print(f"{s['file']}: {s['bytes']} bytes, {state}")
+    print(f"profile {s['profile']!r}, library {s['library']!r}, {s['chunks']} chunks, compression "
+          f"{', '.join(s['compression']) or 'none'}")
+    if s["time_span_s"]:
+        print(f"time span {s['time_span_s'][0]:.3f} .. {s['time_span_s'][1]:.3f} s (simulated)")
+    print("channels:")
+    for c in s["channels"]:
+        print(f"  {c['topic']:<10} {c['messages']:>7} messages  schema {c['schema']} ({c['encoding']})")
+    print(f"attachments: {', '.join(s['attachments']) or 'none'}")
+    for name, meta in s["metadata"].items():
+        print(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in meta.items()))
+    if s["episodes"]:
+        print(f"{'episode':>7} {'seed':>5} {'return':>10} {'length':>7} {'SynOps/action':>14} {'energy nJ':>11}")
+        for e in s["episodes"]:
+            print(f"{e['episode']:>7} {e['seed']:>5} {e['return']:>10.1f} {e['length']:>7} "
+                  f"{e['synops'] / max(e['length'], 1):>14.0f} {e.get('energy_nj', float('nan')):>11.1f}")
+    if s["firing_rate"]:
+        print("firing rate per layer: " + ", ".join(f"{k} {v:.3f}" for k, v in s["firing_rate"].items()))
+
+
+def plot_log(log, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lisan_deploy.atomic import atomic_path
+
+    steps = log.messages.get("/step", [])
+    t = np.array([ts for ts, _ in steps]) / 1e9
+    actions = np.array([m["action"] for _, m in steps]) if steps else np.zeros((0, 1))
+    rewards = np.array([m["reward"] for _, m in steps])
+    spk = log.messages.get("/spikes", [])
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    for j in range(actions.shape[1]):
+        axes[0].plot(t, actions[:, j], lw=0.8, label=f"a{j}")
+    axes[0].set_ylabel("action")
+    axes[0].legend(loc="upper right", fontsize=7, ncol=actions.shape[1])
+    axes[1].plot(t, rewards, lw=0.8, color="tab:green")
+    axes[1].set_ylabel("reward")
+    if spk:
+        ts = np.array([x for x, _ in spk]) / 1e9
+        for i, layer in enumerate(spk[0][1]["layers"]):
+            r = [m["layers"][i]["count"] / (m["layers"][i]["timesteps"] * m["layers"][i]["neurons"]) for _, m in spk]
+            axes[2].plot(ts, r, lw=0.8, label=layer["name"])
+        axes[2].legend(loc="upper right", fontsize=7)
+    axes[2].set_ylabel("firing rate")
+    axes[2].set_xlabel("simulated time (s)")
+    fig.suptitle(str(log.path.name))
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from .mcap_read import read_run_log
+
+    log = read_run_log(args.log)
+    if args.topic:
+        if args.topic not in {c[0] for c in log.channels.values()}:
+            from lisan_deploy.errors import LisanError
+
+            raise LisanError(f"no channel {args.topic!r} in {args.log} (channels: "
+                             f"{', '.join(c[0] for c in log.channels.values())})")
+        for ts, m in log.messages.get(args.topic, []):
+            print(json.dumps({"log_time": ts, "message": m}))
+        return 0
+    log.require_lisan()
+    s = summarize(log)
+    if args.json:
+        print(json.dumps(s, indent=2))
+    else:
+        print_summary(s)
+    if args.plot:
+        plot_log(log, args.plot)
+        print(f"plot: {args.plot}")
+    return 0 if log.complete else 1
+
+
+def entry() -> int:
+    return run_main("lisan-inspect", main)
+
+
+if __name__ == "__main__":
+    sys.exit(entry())

@@ -1,0 +1,106 @@
+"""Reading a lisan-run MCAP log record by record, so that a truncated file gives what it holds.
+
+The reader walks the file linearly (CRCs checked), decompresses each chunk, and stops at the first
+incomplete record: a log whose writer was killed yields every complete chunk and `complete=False`.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lisan_deploy.errors import LisanError
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class RunLog:
+    path: Path
+    size: int
+    profile: str = ""
+    library: str = ""
+    complete: bool = False
+    problem: str | None = None
+    schemas: dict = field(default_factory=dict)      # id -> (name, encoding, data)
+    channels: dict = field(default_factory=dict)     # id -> (topic, message_encoding, schema_id)
+    messages: dict = field(default_factory=dict)     # topic -> [(log_time, decoded JSON)]
+    attachments: dict = field(default_factory=dict)  # name -> (media_type, bytes)
+    metadata: dict = field(default_factory=dict)     # name -> dict
+    compression: set = field(default_factory=set)
+    chunks: int = 0
+
+    def topic(self, name: str) -> list[dict]:
+        return [m for _, m in self.messages.get(name, [])]
+
+    @property
+    def run_metadata(self) -> dict:
+        return self.metadata.get("lisan-run", {})
+
+    def require_lisan(self) -> None:
+        if "lisan-run" not in self.metadata or "/step" not in {c[0] for c in self.channels.values()}:
+            raise LisanError(f"{self.path}: an MCAP file, but not a lisan-run log (no lisan-run metadata or /step channel)")
+
+    def netlist_document(self) -> tuple[bytes, dict]:
+        if "netlist.json" not in self.attachments:
+            raise LisanError(f"{self.path}: the log has no netlist attachment"
+                             + (" (the file is truncated)" if not self.complete else ""))
+        raw = self.attachments["netlist.json"][1]
+        try:
+            return raw, json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise LisanError(f"{self.path}: the netlist attachment is not JSON") from None
+
+
+def read_run_log(path: str | Path) -> RunLog:
+    from mcap.exceptions import McapError
+    from mcap.reader import breakup_chunk
+    from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    path = Path(path)
+    if not path.is_file():
+        raise LisanError(f"log not found: {path}")
+    size = path.stat().st_size
+    if size == 0:
+        raise LisanError(f"{path}: empty file")
+    with open(path, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise LisanError(f"{path}: not an MCAP file (bad magic)")
+        f.seek(0)
+        log = RunLog(path, size)
+
+        def handle(rec) -> None:
+            if isinstance(rec, Schema):
+                log.schemas[rec.id] = (rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel):
+                log.channels[rec.id] = (rec.topic, rec.message_encoding, rec.schema_id)
+            elif isinstance(rec, Message):
+                topic, encoding, _ = log.channels[rec.channel_id]
+                data = json.loads(rec.data) if encoding == "json" else rec.data
+                log.messages.setdefault(topic, []).append((rec.log_time, data))
+            elif isinstance(rec, Attachment):
+                log.attachments[rec.name] = (rec.media_type, rec.data)
+            elif isinstance(rec, Metadata):
+                log.metadata[rec.name] = dict(rec.metadata)
+
+        try:
+            for rec in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
+                if isinstance(rec, Header):
+                    log.profile, log.library = rec.profile, rec.library
+                elif isinstance(rec, Chunk):
+                    log.chunks += 1
+                    log.compression.add(rec.compression or "none")
+                    for inner in breakup_chunk(rec, validate_crc=True):
+                        handle(inner)
+                elif isinstance(rec, Footer):
+                    log.complete = True
+                else:
+                    handle(rec)
+        except (McapError, EOFError, struct.error, ValueError, KeyError) as exc:
+            log.problem = f"{type(exc).__name__}: {str(exc)[:120]}".rstrip(": ")
+    if not log.complete and not log.channels:
+        raise LisanError(f"{path}: not a readable MCAP file ({log.problem or 'no records'})")
+    return log
