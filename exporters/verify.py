@@ -1,0 +1,251 @@
+"""`lisan-verify`: replay a lisan-run log through the float actor and report how far the deployment drifts.
+
+The float reference is the actor checkpoint (torch) or an ONNX model whose outputs are `action` and
+`spikes_<l>` per layer (the float ONNX of `lisan-export`, or any model of the same interface).
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from lisan_deploy.cli import run_main
+from lisan_deploy.errors import LisanError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lisan-verify",
+        description="Replay the observations of a lisan-run MCAP log through the float actor and report spike "
+                    "agreement per layer and per timestep, firing rates, action error and (with --closed-loop) the "
+                    "float actor's return on the same seeds. Exits 1 when a threshold is violated.")
+    p.add_argument("log", help="MCAP log written by lisan-run")
+    p.add_argument("--against", required=True, help="float model: actor checkpoint (.pt) or ONNX model (.onnx)")
+    p.add_argument("--min-spike-agreement", type=float, default=None,
+                   help="fail (exit 1) if any layer's spike agreement is below this fraction, e.g. 0.95")
+    p.add_argument("--max-action-error", type=float, default=None,
+                   help="fail (exit 1) if the mean absolute action error exceeds this")
+    p.add_argument("--any-checkpoint", action="store_true",
+                   help="compare against a checkpoint other than the one the netlist was exported from "
+                        "(same sizes), instead of refusing it")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="also run the float actor on the log's seeds and compare returns")
+    p.add_argument("--plot", default=None, help="write a PNG: actions over time, one step's rasters, agreement")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    return p
+
+
+class FloatReference:
+    """obs (B, obs_dim) -> (action (B, A), [spikes (T, B, N) per layer])."""
+
+    def __init__(self, path: Path, netlist, any_checkpoint: bool = False):
+        self.path = path
+        if path.suffix == ".onnx":
+            import onnxruntime as ort
+
+            try:
+                self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+            except Exception as exc:
+                raise LisanError(f"{path}: not a loadable ONNX model ({str(exc).splitlines()[0][:100]})") from None
+            names = {o.name for o in self.session.get_outputs()}
+            self.outputs = ["action", *[f"spikes_{i}" for i in range(len(netlist.layers))]]
+            if not set(self.outputs) <= names:
+                raise LisanError(f"{path}: the ONNX model needs outputs {', '.join(self.outputs)}")
+            self.actor = None
+        else:
+            from training.checkpoint import load_actor
+
+            from .netlist_export import file_sha256
+
+            self.actor, ckpt = load_actor(path)
+            exported_from = netlist.provenance.get("checkpoint_sha256")
+            if not any_checkpoint and exported_from and file_sha256(path) != exported_from:
+                raise LisanError(f"{path} is not the checkpoint the log's netlist was exported from "
+                                 f"({netlist.provenance.get('checkpoint', '?')}, sha256 {exported_from[:12]}); "
+                                 "--any-checkpoint compares anyway")
+            cfg = self.actor.config
+            if cfg.architecture != "spiking":
+                raise LisanError(f"{path}: a {cfg.preset} actor has no spikes to compare")
+            sizes = [layer.size for layer in netlist.layers]
+            if (cfg.obs_dim, cfg.act_dim, list(cfg.spiking_sizes), cfg.timesteps) != (
+                    netlist.obs_dim, netlist.act_dim, sizes, netlist.timesteps):
+                raise LisanError(f"{path} does not match the log's netlist (sizes {cfg.obs_dim}->{list(cfg.spiking_sizes)}"
+                                 f"->{cfg.act_dim}, T={cfg.timesteps}; netlist {netlist.obs_dim}->{sizes}->"
+                                 f"{netlist.act_dim}, T={netlist.timesteps})")
+        self.netlist = netlist
+
+    def __call__(self, obs: np.ndarray):
+        if self.actor is None:
+            out = self.session.run(self.outputs, {"obs": obs.astype(np.float32)})
+            return out[0], [np.asarray(s) for s in out[1:]]
+        import torch
+
+        with torch.no_grad():
+            tr = self.actor.trace(torch.as_tensor(obs, dtype=torch.float32))
+        return tr["action"].numpy(), [s.numpy() for s in tr["spikes"]]
+
+    def policy(self):
+        return lambda o: self(o[None])[0][0]
+
+
+def unpack_layer(entry: dict) -> np.ndarray:
+    T, N = entry["timesteps"], entry["neurons"]
+    bits = np.frombuffer(base64.b64decode(entry["bits"]), np.uint8)
+    return np.unpackbits(bits, bitorder="little")[: T * N].reshape(T, N)
+
+
+def verify(log, reference: FloatReference, chunk: int = 512) -> dict:
+    steps, spikes = log.topic("/step"), log.topic("/spikes")
+    n = min(len(steps), len(spikes))
+    if n == 0:
+        raise LisanError(f"{log.path}: the log holds no steps to verify")
+    obs = np.asarray([m["obs"] for m in steps[:n]], np.float32)
+    logged_action = np.asarray([m["action"] for m in steps[:n]], np.float32)
+    layer_names = [layer.name for layer in reference.netlist.layers]
+    by_name = [{e["name"]: e for e in m["layers"]} for m in spikes[:n]]
+    T = reference.netlist.timesteps
+    agree = {name: np.zeros(T) for name in layer_names}
+    rate_int = {name: 0.0 for name in layer_names}
+    rate_float = {name: 0.0 for name in layer_names}
+    float_actions = []
+    for start in range(0, n, chunk):
+        stop = min(n, start + chunk)
+        action, rasters = reference(obs[start:stop])
+        float_actions.append(action)
+        for name, raster in zip(layer_names, rasters):
+            logged = np.stack([unpack_layer(b[name]) for b in by_name[start:stop]], axis=1)  # (T, B, N)
+            f = (np.asarray(raster) > 0.5)
+            agree[name] += (logged == f).mean(axis=2).sum(axis=1)
+            rate_int[name] += logged.mean() * (stop - start)
+            rate_float[name] += f.mean() * (stop - start)
+    float_actions = np.concatenate(float_actions)
+    err = np.abs(float_actions - logged_action)
+    layers = [{"layer": name, "agreement": float(agree[name].sum() / (n * T)),
+               "agreement_per_timestep": (agree[name] / n).round(6).tolist(),
+               "rate_int": rate_int[name] / n, "rate_float": rate_float[name] / n} for name in layer_names]
+    return {"steps": n, "layers": layers, "action_error_mean": float(err.mean()), "action_error_max": float(err.max()),
+            "float_actions": float_actions, "logged_actions": logged_action, "obs": obs}
+
+
+def check_hashes(log) -> tuple[dict, str]:
+    from lisan_deploy.netlist import content_hash
+
+    _, doc = log.netlist_document()
+    claimed = log.run_metadata.get("netlist_content_hash")
+    actual = content_hash(doc)
+    if doc.get("content_hash") != actual:
+        raise LisanError(f"{log.path}: the netlist attachment's content hash does not match its content")
+    if claimed != actual:
+        raise LisanError(f"{log.path}: the log's metadata names netlist {claimed}, but the attachment is {actual}")
+    return doc, actual
+
+
+def plot_report(report: dict, log, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lisan_deploy.atomic import atomic_path
+
+    fa, la = report["float_actions"], report["logged_actions"]
+    fig = plt.figure(figsize=(11, 7))
+    ax = fig.add_subplot(2, 1, 1)
+    for j in range(fa.shape[1]):
+        line, = ax.plot(la[:, j], lw=0.9, label=f"a{j} fixed point")
+        ax.plot(fa[:, j], lw=0.9, ls="--", color=line.get_color(), label=f"a{j} float")
+    ax.set_xlabel("step")
+    ax.set_ylabel("action")
+    ax.legend(fontsize=7, ncol=2 * fa.shape[1], loc="upper right")
+    step = min(len(fa) // 2, len(log.topic("/spikes")) - 1)
+    entry = log.topic("/spikes")[step]
+    name = report["layers"][0]["layer"]
+    logged = unpack_layer({e["name"]: e for e in entry["layers"]}[name])
+    ax2 = fig.add_subplot(2, 3, 4)
+    ax2.imshow(logged, aspect="auto", interpolation="nearest", cmap="Greys")
+    ax2.set_title(f"{name}, step {step}: fixed point", fontsize=9)
+    ax2.set_ylabel("timestep")
+    ax3 = fig.add_subplot(2, 3, 5)
+    ref = report["_reference"](report["obs"][step:step + 1])[1][0][:, 0]
+    ax3.imshow(np.asarray(ref) > 0.5, aspect="auto", interpolation="nearest", cmap="Greys")
+    ax3.set_title(f"{name}, step {step}: float", fontsize=9)
+    ax4 = fig.add_subplot(2, 3, 6)
+    ax4.bar([r["layer"] for r in report["layers"]], [100 * r["agreement"] for r in report["layers"]])
+    ax4.set_ylim(min(90, min(100 * r["agreement"] for r in report["layers"]) - 1), 100)
+    ax4.set_ylabel("spike agreement (%)")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from lisan_deploy.netlist import Netlist
+    from runtime.mcap_read import read_run_log
+
+    log = read_run_log(args.log)
+    log.require_lisan()
+    doc, chash = check_hashes(log)
+    try:
+        netlist = Netlist.from_dict(doc)
+    except LisanError as exc:
+        raise LisanError(f"{args.log}: attached netlist: {exc}") from None
+    ref_path = Path(args.against)
+    if not ref_path.is_file():
+        raise LisanError(f"float model not found: {ref_path}")
+    reference = FloatReference(ref_path, netlist, args.any_checkpoint)
+    report = verify(log, reference)
+    out = {"log": args.log, "against": str(ref_path), "netlist_content_hash": chash, "complete_log": log.complete,
+           "steps": report["steps"], "layers": report["layers"],
+           "action_error_mean": report["action_error_mean"], "action_error_max": report["action_error_max"]}
+    if args.closed_loop:
+        from exporters.fidelity import episode_returns
+
+        episodes = log.topic("/episode")
+        seeds = [e["seed"] for e in episodes]
+        max_steps = int(log.run_metadata.get("max_steps", 1000))
+        env_id = log.run_metadata.get("env_id", netlist.provenance["env_id"])
+        float_returns = episode_returns(reference.policy(), env_id, seeds, max_steps)
+        out["closed_loop"] = [{"seed": s, "logged_return": e["return"], "float_return": float(r)}
+                              for s, e, r in zip(seeds, episodes, float_returns)]
+    failures = []
+    worst = min(out["layers"], key=lambda r: r["agreement"])
+    if args.min_spike_agreement is not None and worst["agreement"] < args.min_spike_agreement:
+        failures.append(f"spike agreement of {worst['layer']} {worst['agreement']:.4f} < {args.min_spike_agreement}")
+    if args.max_action_error is not None and out["action_error_mean"] > args.max_action_error:
+        failures.append(f"mean action error {out['action_error_mean']:.4f} > {args.max_action_error}")
+    out["failures"] = failures
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"{args.log}: {out['steps']} steps against {ref_path.name} (netlist {chash[:19]})")
+        print(f"{'layer':<10}{'agreement':>11}{'rate int':>10}{'rate float':>11}   per timestep")
+        for r in out["layers"]:
+            per_t = " ".join(f"{100 * a:.2f}" for a in r["agreement_per_timestep"])
+            print(f"{r['layer']:<10}{100 * r['agreement']:>10.2f}%{r['rate_int']:>10.4f}{r['rate_float']:>11.4f}   {per_t}")
+        print(f"action error: mean {out['action_error_mean']:.5f}, max {out['action_error_max']:.5f}")
+        for c in out.get("closed_loop", []):
+            print(f"seed {c['seed']}: logged (fixed point) return {c['logged_return']:.1f}, float return {c['float_return']:.1f}")
+        for f in failures:
+            print(f"FAIL: {f}")
+    if args.plot:
+        report["_reference"] = reference
+        plot_report(report, log, args.plot)
+        if not args.json:
+            print(f"plot: {args.plot}")
+    return 1 if failures else 0
+
+
+def entry() -> int:
+    return run_main("lisan-verify", main)
+
+
+if __name__ == "__main__":
+    sys.exit(entry())
