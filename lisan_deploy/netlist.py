@@ -108,6 +108,8 @@ class Netlist:
 
 
 def _arr(d: dict, key: str, where: str) -> np.ndarray:
+    if key not in d:  # the schema cannot require lateral.weights only where the topology is not "none"
+        raise ValueError(f"{where}.{key}: missing")
     return decode_array(d[key], f"{where}.{key}")
 
 
@@ -127,7 +129,7 @@ def _layer_to_dict(layer: IntegerLIF) -> dict:
 def _layer_from_dict(d: dict) -> IntegerLIF:
     where = f"layer {d['name']}"
     lat = d["lateral"]
-    return IntegerLIF(
+    layer = IntegerLIF(
         name=d["name"], weights=_arr(d, "weights", where), bias=_arr(d, "bias", where),
         threshold=_arr(d, "threshold", where), current_decay=d["current_decay"], voltage_decay=d["voltage_decay"],
         reset=d["reset"], scale=_arr(d, "scale", where), input_shift=d["input_shift"],
@@ -137,6 +139,10 @@ def _layer_from_dict(d: dict) -> IntegerLIF:
         lateral_weights=_arr(lat, "weights", where + " lateral") if lat["topology"] != "none" else None,
         exact_dtype=d["exact_dtype"],
     )
+    if (layer.size, layer.fan_in) != (d["size"], d["fan_in"]):
+        raise ValueError(f"{where}: declares size {d['size']} and fan_in {d['fan_in']} but its weights are "
+                         f"{layer.size} x {layer.fan_in}")
+    return layer
 
 
 def check_consistency(n: Netlist) -> None:

@@ -174,14 +174,15 @@ class IntegerLIF:
             c, v = currents[t], volts[t]
             if t == 0:
                 c[...] = ff[0]
-                v[...] = c
             else:
                 np.multiply(currents[t - 1], alpha_a, out=c)
                 np.trunc(c, out=c)
                 c += ff[t]
             if clip_c:
                 saturate(c)
-            if t > 0:
+            if t == 0:
+                v[...] = c  # the saturated current: v(1) = c(1)
+            else:
                 o = spikes[t - 1]
                 np.multiply(volts[t - 1], alpha_b, out=v)
                 np.trunc(v, out=v)
