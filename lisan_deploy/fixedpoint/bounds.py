@@ -32,8 +32,9 @@ def layer_bounds(layer, x_max: int, timesteps: int | None) -> dict:
     lat = 0
     if layer.lateral_weights is not None:
         lat = int(np.abs(layer.lateral_weights.astype(np.int64)).sum(1).max()) << layer.weight_shift
-    # |v(t) - THETA o(t)| <= |v(t)| (a spike needs v > THETA > 0), so the reset never grows |v|.
-    v_bound = (min(c_bound, STATE_MAX) + lat) * _geometric(layer.voltage_decay / DECAY_ONE, timesteps)
+    # The soft reset subtracts R after the decay: |r(t)| <= beta |v(t-1)| + R, so R joins the inputs.
+    decrement = int(layer.reset_decrement.max()) if layer.reset == "soft" else 0
+    v_bound = (min(c_bound, STATE_MAX) + lat + decrement) * _geometric(layer.voltage_decay / DECAY_ONE, timesteps)
     decay_product = STATE_MAX * DECAY_ONE
     pre_saturation_sum = 3 * STATE_MAX
     ok = (acc < FLOAT_EXACT[layer.exact_dtype] and shifted <= INT32_MAX and lat < 2 ** 24

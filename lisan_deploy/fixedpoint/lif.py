@@ -113,9 +113,13 @@ class IntegerLIF:
             return self.size - 1
         return self.lateral_k if self.lateral_topology == "band" else 0
 
+    @cached_property
+    def _saturation_cache(self) -> dict:
+        return {}  # per instance: dataclasses.replace builds a new layer with an empty cache
+
     def saturation_reachable(self, timesteps: int) -> tuple[bool, bool]:
         """Whether current and voltage can reach the saturation limit (else clipping is a no-op, skipped)."""
-        cache = self.meta.setdefault("_saturation", {})
+        cache = self._saturation_cache
         if timesteps not in cache:
             from .bounds import layer_bounds
 
