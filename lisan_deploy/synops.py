@@ -37,8 +37,12 @@ def projections(netlist) -> list[dict]:
     return rows
 
 
-def count_per_sample(netlist, encoder: np.ndarray, spikes: list[np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-    """Per sample (B,) counts for each stage: spikes, synops, macs, neuron_updates."""
+def count_per_sample(netlist, encoder: np.ndarray, spikes: list[np.ndarray],
+                     rows: list[dict] | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """Per sample (B,) counts for each stage: spikes, synops, macs, neuron_updates.
+
+    `rows` is `projections(netlist)`, computed once by callers that count every step.
+    """
     T, B = encoder.shape[:2]
     zeros = np.zeros(B, np.int64)
     graded = netlist.encoder.coding == "pop"
@@ -46,7 +50,7 @@ def count_per_sample(netlist, encoder: np.ndarray, spikes: list[np.ndarray]) -> 
     for layer, s in zip(netlist.layers, spikes):
         rasters[layer.name] = s
     out = {}
-    for row in projections(netlist):
+    for row in rows or projections(netlist):
         stage, kind = row["stage"], row["kind"]
         c = {"spikes": zeros, "synops": zeros, "macs": zeros, "neuron_updates": zeros}
         if kind == "neurons":

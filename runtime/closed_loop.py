@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from lisan_deploy.energy import stage_energy_pj
-from lisan_deploy.synops import count_per_sample
+from lisan_deploy.synops import count_per_sample, projections
 
 from .backends import pack_spikes
 
@@ -40,9 +40,9 @@ class EpisodeSummary:
         return d
 
 
-def step_counts(netlist, result, energy_model: dict) -> dict:
+def step_counts(netlist, result, energy_model: dict, rows: list[dict] | None = None) -> dict:
     """SynOps, MACs, spikes per layer and energy of one inference (batch 1)."""
-    per_stage = count_per_sample(netlist, result.encoder, result.spikes)
+    per_stage = count_per_sample(netlist, result.encoder, result.spikes, rows)
     synops = int(sum(c["synops"][0] for c in per_stage.values()))
     macs = int(sum(c["macs"][0] for c in per_stage.values()))
     energy = sum(stage_energy_pj({k: float(v[0]) for k, v in c.items()}, energy_model) for c in per_stage.values())
@@ -58,6 +58,7 @@ def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger
     clock = 0  # simulated time across episodes, in steps
     summaries = []
     names = ["encoder", *[layer.name for layer in netlist.layers]]
+    rows = projections(netlist)
     for episode, seed in enumerate(seeds):
         obs, _ = env.reset(seed=int(seed))
         total = 0.0
@@ -70,7 +71,7 @@ def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger
             action = result.action[0]
             next_obs, reward, terminated, truncated, _ = env.step(action)
             truncated = truncated or steps + 1 >= max_steps
-            c = step_counts(netlist, result, energy_model)
+            c = step_counts(netlist, result, energy_model, rows)
             spikes += sum(c["counts"][n] for n in names[1:])
             synops += c["synops"]
             macs += c["macs"]
