@@ -37,8 +37,8 @@ def spike_statistics(netlist, engine_result, hidden: tuple[int, ...], source: st
     ann_total = sum(r["macs"] for r in ann)
     energy = {}
     for name, model in ENERGY_MODELS.items():
-        snn = sum(stage_energy_pj({k: r[f"{k}_per_inference"] for k in ("synops", "macs", "neuron_updates")}, model)
-                  for r in rows)
+        snn = sum(stage_energy_pj({k: r[f"{k}_per_inference"] for k in ("synops", "macs", "neuron_updates")}, model,
+                                  r["stage"]) for r in rows)
         energy[name] = {
             "citation": model["citation"], "assumptions": model["assumptions"],
             "snn_pj_per_inference": round(snn, 2),

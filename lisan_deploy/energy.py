@@ -26,6 +26,7 @@ ENERGY_MODELS: dict[str, dict] = {
         "citation": HOROWITZ,
         "synop_pj": 0.1,                      # int32 add
         "neuron_update_pj": 2 * 3.1 + 4 * 0.1,  # two int32 decay multiplies, four int32 adds
+        "encoder_update_pj": 2 * 0.1,         # integrate-and-fire input neuron: accumulate, subtract
         "mac_pj": 3.1 + 0.1,                  # int32 multiply + add
         "ann_fp32_mac_pj": 3.7 + 0.9,
         "ann_int8_mac_pj": 0.2 + 0.03,
@@ -33,6 +34,7 @@ ENERGY_MODELS: dict[str, dict] = {
             "45 nm CMOS arithmetic only: no memory access, no interconnect, no leakage",
             "a SynOp is one int32 add; neuron state is 20-bit, priced as int32",
             "a neuron update is two int32 multiplies (current and voltage decay) and four int32 adds",
+            "an encoder neuron update is two int32 adds (integrate, subtract on spike); its table lookup is free",
             "the ANN has the DAN shape (observation, hidden layers, action) and no activation cost",
         ],
     },
@@ -41,6 +43,7 @@ ENERGY_MODELS: dict[str, dict] = {
         "citation": HOROWITZ + "; SynOp priced as one fp32 add (0.9 pJ) as is common in SNN papers",
         "synop_pj": 0.9,
         "neuron_update_pj": 0.0,
+        "encoder_update_pj": 0.0,
         "mac_pj": 4.6,
         "ann_fp32_mac_pj": 4.6,
         "ann_int8_mac_pj": 0.23,
@@ -66,7 +69,9 @@ def load_energy_model(name_or_path: str) -> dict:
         raise LisanError(f"{path}: not JSON ({exc})") from None
     if not isinstance(model, dict):
         raise LisanError(f"{path}: an energy model is a JSON object")
-    for key in REQUIRED:
+    for key in (*REQUIRED, "encoder_update_pj"):
+        if key == "encoder_update_pj" and key not in model:
+            continue
         value = model.get(key)
         if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
             raise LisanError(f"{path}: energy model needs {key!r} as a number >= 0 (picojoules)")
@@ -77,7 +82,12 @@ def load_energy_model(name_or_path: str) -> dict:
     return model
 
 
-def stage_energy_pj(counts: dict, model: dict) -> float:
-    """Energy of one stage's counts (means per inference) under `model`, in pJ."""
+def stage_energy_pj(counts: dict, model: dict, stage: str = "") -> float:
+    """Energy of one stage's counts (means per inference) under `model`, in pJ.
+
+    The encoder's neurons are integrate-and-fire accumulators, priced by `encoder_update_pj`
+    (optional in a user model, default 0); every other neuron update by `neuron_update_pj`.
+    """
+    update = model.get("encoder_update_pj", 0.0) if stage == "encoder" else model["neuron_update_pj"]
     return (counts["synops"] * model["synop_pj"] + counts["macs"] * model["mac_pj"]
-            + counts["neuron_updates"] * model["neuron_update_pj"])
+            + counts["neuron_updates"] * update)

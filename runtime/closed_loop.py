@@ -45,7 +45,8 @@ def step_counts(netlist, result, energy_model: dict, rows: list[dict] | None = N
     per_stage = count_per_sample(netlist, result.encoder, result.spikes, rows)
     synops = int(sum(c["synops"][0] for c in per_stage.values()))
     macs = int(sum(c["macs"][0] for c in per_stage.values()))
-    energy = sum(stage_energy_pj({k: float(v[0]) for k, v in c.items()}, energy_model) for c in per_stage.values())
+    energy = sum(stage_energy_pj({k: float(v[0]) for k, v in c.items()}, energy_model, stage)
+                 for stage, c in per_stage.items())
     counts = {"encoder": int(per_stage["encoder"]["spikes"][0])}
     counts.update({layer.name: int(per_stage[layer.name]["spikes"][0]) for layer in netlist.layers})
     return {"synops": synops, "macs": macs, "energy_pj": float(energy), "counts": counts}

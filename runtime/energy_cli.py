@@ -1,0 +1,213 @@
+"""`lisan-energy`: SynOps and energy of a netlist, estimated (calibration) or measured (an MCAP log)."""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import sys
+from typing import Sequence
+
+import numpy as np
+
+from lisan_deploy.cli import run_main
+from lisan_deploy.energy import ENERGY_MODELS, stage_energy_pj
+
+KEYS = ("spikes", "synops", "macs", "neuron_updates")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lisan-energy",
+        description="Per-layer SynOps, neuron updates and energy per inference of a lisan-netlist, beside the dense "
+                    "ANN of the same layer sizes. Without --log: the calibration estimate stored in the netlist. "
+                    "With --log: measured from the spikes of a closed-loop run (the figure to believe).")
+    p.add_argument("netlist", help="netlist JSON written by lisan-export")
+    p.add_argument("--log", default=None, help="MCAP log of a lisan-run of this netlist: measure from its spikes")
+    p.add_argument("--model", default="horowitz45-int",
+                   help=f"energy model: {', '.join(ENERGY_MODELS)}, or a JSON file with the same keys and a citation")
+    p.add_argument("--control-rate", type=float, default=None,
+                   help="actions per second (default: 1 / the environment's dt)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--plot", default=None, help="write a PNG: stacked energy per stage, SNN against ANN "
+                                                "(and SynOps per step over the first episode with --log)")
+    return p
+
+
+def measured_counts(netlist, log) -> tuple[list[dict], np.ndarray, list[int]]:
+    """Per-stage means per inference from the logged rasters; SynOps per step; episode of each step."""
+    from lisan_deploy.synops import count_per_sample, projections
+
+    rows = projections(netlist)
+    T = netlist.timesteps
+    names = ["encoder", *[layer.name for layer in netlist.layers]]
+    sums = {r["stage"]: dict.fromkeys(KEYS, 0.0) for r in rows}
+    per_step, episodes = [], []
+    msgs = log.topic("/spikes")
+    if not msgs:
+        from lisan_deploy.errors import LisanError
+
+        raise LisanError(f"{log.path}: the log holds no /spikes messages")
+    for m in msgs:
+        by = {e["name"]: e for e in m["layers"]}
+        rasters = []
+        for name, size in zip(names, [netlist.encoder.size, *[layer.size for layer in netlist.layers]]):
+            if name in by:
+                bits = np.frombuffer(base64.b64decode(by[name]["bits"]), np.uint8)
+                rasters.append(np.unpackbits(bits, bitorder="little")[: T * size].reshape(T, 1, size))
+            else:  # graded encoder: not a spike raster
+                rasters.append(np.zeros((T, 1, size), np.uint8))
+        counts = count_per_sample(netlist, rasters[0], rasters[1:], rows)
+        step_synops = 0
+        for stage, c in counts.items():
+            for k in KEYS:
+                sums[stage][k] += float(c[k][0])
+            step_synops += int(c["synops"][0])
+        per_step.append(step_synops)
+        episodes.append(m["episode"])
+    n = len(msgs)
+    out = []
+    for r in rows:
+        out.append(dict(r, **{f"{k}_per_inference": sums[r["stage"]][k] / n for k in KEYS}))
+    return out, np.asarray(per_step), episodes
+
+
+def report(netlist, stages: list[dict], model: dict, control_rate: float, source: str) -> dict:
+    from lisan_deploy.synops import ann_macs
+
+    hidden = tuple(layer.size for layer in netlist.layers[:-1])
+    ann = ann_macs(netlist.obs_dim, hidden, netlist.act_dim)
+    ann_macs_total = sum(r["macs"] for r in ann)
+    rows = []
+    for s in stages:
+        c = {k: s[f"{k}_per_inference"] for k in KEYS}
+        rows.append(dict(stage=s["stage"], neurons=s["neurons"], synapses=s["synapses"], fan_out=s["fan_out"],
+                         **{f"{k}_per_inference": c[k] for k in KEYS}, energy_pj=stage_energy_pj(c, model, s["stage"])))
+    snn = sum(r["energy_pj"] for r in rows)
+    synop_pj = sum(r["synops_per_inference"] for r in rows) * model["synop_pj"]
+    ann_fp32 = ann_macs_total * model["ann_fp32_mac_pj"]
+    ann_int8 = ann_macs_total * model["ann_int8_mac_pj"]
+    return {
+        "source": source, "model": {k: model[k] for k in model if k != "assumptions"},
+        "assumptions": model.get("assumptions", []), "stages": rows,
+        "totals": {
+            "synops_per_inference": sum(r["synops_per_inference"] for r in rows),
+            "neuron_updates_per_inference": sum(r["neuron_updates_per_inference"] for r in rows),
+            "macs_per_inference": sum(r["macs_per_inference"] for r in rows),
+            "energy_pj_per_inference": snn, "energy_uj_per_1000_steps": snn * 1000 / 1e6,
+            "control_rate_hz": control_rate, "power_uw": snn * control_rate / 1e6,
+        },
+        "ann": {"shape": [netlist.obs_dim, *hidden, netlist.act_dim], "macs_per_inference": ann_macs_total,
+                "fp32_pj_per_inference": ann_fp32, "int8_pj_per_inference": ann_int8,
+                "snn_over_ann_fp32": snn / ann_fp32 if ann_fp32 else None,
+                "snn_over_ann_int8": snn / ann_int8 if ann_int8 else None},
+        # SynOps scale with the firing rate; neuron updates and MACs do not.
+        "sensitivity": {"energy_pj_at_measured_rate": snn, "energy_pj_at_2x_rate": snn + synop_pj,
+                        "energy_pj_at_half_rate": snn - synop_pj / 2},
+    }
+
+
+def print_report(r: dict, name: str) -> None:
+    print(f"{name}: {r['source']}; energy model {r['model']['name']}")
+    print(f"  {r['model']['citation']}")
+    print(f"{'stage':<18}{'neurons':>8}{'synapses':>10}{'spikes':>9}{'SynOps':>11}{'updates':>9}{'MACs':>7}{'energy pJ':>11}")
+    for s in r["stages"]:
+        print(f"{s['stage']:<18}{s['neurons']:>8}{s['synapses']:>10}{s['spikes_per_inference']:>9.1f}"
+              f"{s['synops_per_inference']:>11.1f}{s['neuron_updates_per_inference']:>9.0f}{s['macs_per_inference']:>7.0f}"
+              f"{s['energy_pj']:>11.1f}")
+    t, a = r["totals"], r["ann"]
+    print(f"{'total per inference':<18}{'':>8}{'':>10}{'':>9}{t['synops_per_inference']:>11.1f}"
+          f"{t['neuron_updates_per_inference']:>9.0f}{t['macs_per_inference']:>7.0f}{t['energy_pj_per_inference']:>11.1f}")
+    print(f"per 1000-step episode: {t['energy_uj_per_1000_steps']:.3f} uJ; at {t['control_rate_hz']:.0f} actions/s: "
+          f"{t['power_uw']:.3f} uW")
+    print(f"dense ANN {a['shape']} ({a['macs_per_inference']} MACs per inference): fp32 {a['fp32_pj_per_inference']:.0f} pJ "
+          f"(SNN/ANN {a['snn_over_ann_fp32']:.3f}), int8 {a['int8_pj_per_inference']:.0f} pJ (SNN/ANN {a['snn_over_ann_int8']:.3f})")
+    print("  fp32 ANN: the float network this SNN replaces on a GPU-like target; int8 ANN: the fair comparison for an "
+          "integer chip")
+    s = r["sensitivity"]
+    print(f"sensitivity to firing rate: {s['energy_pj_at_half_rate']:.0f} pJ at half, {s['energy_pj_at_measured_rate']:.0f} "
+          f"pJ as measured, {s['energy_pj_at_2x_rate']:.0f} pJ at twice the rate")
+    for line in r["assumptions"]:
+        print(f"  assumption: {line}")
+
+
+def plot(r: dict, path: str, per_step: np.ndarray | None, episodes) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lisan_deploy.atomic import atomic_path
+
+    n_ax = 2 if per_step is not None else 1
+    fig, axes = plt.subplots(1, n_ax, figsize=(6 * n_ax, 4.2), squeeze=False)
+    ax = axes[0, 0]
+    bottom = 0.0
+    for s in r["stages"]:
+        ax.bar(0, s["energy_pj"] / 1000, bottom=bottom, label=s["stage"])
+        bottom += s["energy_pj"] / 1000
+    ax.bar(1, r["ann"]["int8_pj_per_inference"] / 1000, color="0.6")
+    ax.bar(2, r["ann"]["fp32_pj_per_inference"] / 1000, color="0.3")
+    ax.set_xticks([0, 1, 2], ["SNN (this netlist)", "ANN int8", "ANN fp32"])
+    ax.set_ylabel("energy per inference (nJ)")
+    ax.set_title(f"model {r['model']['name']}", fontsize=9)
+    ax.legend(fontsize=7)
+    if per_step is not None:
+        ax2 = axes[0, 1]
+        first = np.asarray(episodes) == episodes[0]
+        ax2.plot(per_step[first], lw=0.8)
+        ax2.set_xlabel("step (first episode)")
+        ax2.set_ylabel("SynOps per action")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from lisan_deploy.energy import load_energy_model
+    from lisan_deploy.errors import LisanError
+    from lisan_deploy.netlist import load_netlist, load_netlist_document
+
+    netlist = load_netlist(args.netlist)
+    chash = load_netlist_document(args.netlist)["content_hash"]
+    model = load_energy_model(args.model)
+    rate = args.control_rate
+    if rate is None:
+        from lisan_deploy.envs import make_env
+
+        rate = 1.0 / make_env(netlist.provenance["env_id"]).unwrapped.dt
+    per_step = episodes = None
+    if args.log:
+        from .mcap_read import read_run_log
+
+        log = read_run_log(args.log)
+        log.require_lisan()
+        if log.run_metadata.get("netlist_content_hash") != chash:
+            raise LisanError(f"{args.log} is a run of another netlist (content hash differs)")
+        stages, per_step, episodes = measured_counts(netlist, log)
+        source = f"measured on {len(per_step)} steps of {args.log}"
+    else:
+        if "stages" not in netlist.stats:
+            raise LisanError(f"{args.netlist} has no calibration statistics: give --log")
+        stages = netlist.stats["stages"]
+        source = f"estimated on calibration ({netlist.stats['calibration']['source']})"
+    r = report(netlist, stages, model, rate, source)
+    if args.json:
+        print(json.dumps(dict(r, netlist_content_hash=chash), indent=2))
+    else:
+        print_report(r, args.netlist)
+    if args.plot:
+        plot(r, args.plot, per_step, episodes)
+        if not args.json:
+            print(f"plot: {args.plot}")
+    return 0
+
+
+def entry() -> int:
+    return run_main("lisan-energy", main)
+
+
+if __name__ == "__main__":
+    sys.exit(entry())
