@@ -117,6 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(json.dumps({"log_time": ts, "message": m}))
         return 0
     log.require_lisan()
+    log.checked_netlist()  # a log without its netlist, or naming another one, cannot be reported on
     s = summarize(log)
     if args.json:
         print(json.dumps(s, indent=2))

@@ -49,9 +49,25 @@ class RunLog:
                              + (" (the file is truncated)" if not self.complete else ""))
         raw = self.attachments["netlist.json"][1]
         try:
-            return raw, json.loads(raw)
+            doc = json.loads(raw)
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise LisanError(f"{self.path}: the netlist attachment is not JSON") from None
+        if not isinstance(doc, dict):
+            raise LisanError(f"{self.path}: the netlist attachment is not a JSON object")
+        return raw, doc
+
+    def checked_netlist(self) -> tuple[dict, str]:
+        """The attached netlist document and its content hash, checked against itself and the metadata."""
+        from lisan_deploy.netlist import content_hash
+
+        _, doc = self.netlist_document()
+        actual = content_hash(doc)
+        if doc.get("content_hash") != actual:
+            raise LisanError(f"{self.path}: the netlist attachment's content hash does not match its content")
+        claimed = self.run_metadata.get("netlist_content_hash")
+        if claimed != actual:
+            raise LisanError(f"{self.path}: the log's metadata names netlist {claimed}, but the attachment is {actual}")
+        return doc, actual
 
 
 def read_run_log(path: str | Path) -> RunLog:
