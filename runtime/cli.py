@@ -82,9 +82,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         logger = RunLogger(log_path, raw, meta)
     bar = tqdm(total=args.episodes * args.max_steps, disable=args.quiet or args.json, unit="step",
                desc=f"{env_id} {args.backend}", mininterval=0.5)
+    # Ctrl-C sets a flag that the loop reads between steps, so it never lands inside a log write.
+    import signal
+
+    interrupted = []
+    previous = signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
     try:
-        summaries = run_episodes(backend, env, seeds, args.max_steps, model, logger, bar.update)
+        summaries = run_episodes(backend, env, seeds, args.max_steps, model, logger, bar.update,
+                                 stop_requested=lambda: bool(interrupted))
     finally:
+        signal.signal(signal.SIGINT, previous)
         bar.close()
         if logger is not None:
             logger.close()  # Ctrl-C included: the file is finished and readable

@@ -52,8 +52,13 @@ def step_counts(netlist, result, energy_model: dict, rows: list[dict] | None = N
     return {"synops": synops, "macs": macs, "energy_pj": float(energy), "counts": counts}
 
 
-def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger=None, progress=None):
-    """Run one episode per seed; returns a list of EpisodeSummary. `logger`: a runtime.mcap_log.RunLogger."""
+def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger=None, progress=None,
+                 stop_requested=None):
+    """Run one episode per seed; returns a list of EpisodeSummary. `logger`: a runtime.mcap_log.RunLogger.
+
+    `stop_requested()` is polled between steps; when it turns true the run raises KeyboardInterrupt
+    there, never inside a write, so the caller can finish the log cleanly.
+    """
     netlist = backend.netlist
     dt_ns = int(round(getattr(env.unwrapped, "dt", 0.01) * 1e9))
     clock = 0  # simulated time across episodes, in steps
@@ -96,6 +101,8 @@ def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger
             clock += 1
             if progress is not None:
                 progress(1)
+            if stop_requested is not None and stop_requested():
+                raise KeyboardInterrupt
             if terminated or truncated:
                 break
         summary = EpisodeSummary(episode, int(seed), total, steps, bool(terminated), spikes, synops, macs,
