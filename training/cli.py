@@ -11,6 +11,8 @@ from lisan_deploy.cli import run_main
 from lisan_deploy.config import CODINGS, LATERALS, PRESETS, RESETS, preset_config
 from lisan_deploy.envs import SHORT_NAMES
 
+DEFAULT_STEPS = 1_000_000
+
 # Actor fields that can override a preset, with their help texts.
 ACTOR_FLAGS = {
     "hidden": (int, "+", "hidden layer sizes (default 256 256)"),
@@ -54,7 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="run directory (default runs/<preset>-<env>-s<seed>)")
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue the interrupted run in RUN_DIR (its configuration is read from there)")
-    p.add_argument("--steps", type=int, default=1_000_000, help="total environment steps")
+    # No stored default: with --resume, "was --steps given?" must hold for every spelling (--steps=N, --step N).
+    p.add_argument("--steps", type=int, default=argparse.SUPPRESS,
+                   help=f"total environment steps (default: {DEFAULT_STEPS}; with --resume, the run's own)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the run")
     p.add_argument("--eval-every", type=int, default=10_000, help="evaluate and checkpoint every N steps")
     p.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
@@ -78,9 +82,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from training.td3 import TD3Config
     from training.train import LoopConfig, RunConfig, resume_run, start_run
 
+    steps = getattr(args, "steps", None)  # None: not given on the command line
     if args.resume:
-        given = set(sys.argv[1:] if argv is None else argv)
-        trainer = resume_run(args.resume, total_steps=args.steps if "--steps" in given else None)
+        trainer = resume_run(args.resume, total_steps=steps)
         print(f"resuming {args.resume} at step {trainer.step}", file=sys.stderr)
     else:
         overrides = {name: getattr(args, name) for name in ACTOR_FLAGS}
@@ -88,8 +92,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             overrides["obs_norm"] = False
         actor_cfg = preset_config(args.preset, **overrides)
         td3_cfg = TD3Config(**{f: getattr(args, f) for f in TD3_HELP})
-        loop = LoopConfig(env=args.env, total_steps=args.steps, seed=args.seed, eval_every=args.eval_every,
-                          eval_episodes=args.eval_episodes, eval_max_steps=args.eval_max_steps, threads=args.threads)
+        loop = LoopConfig(env=args.env, total_steps=DEFAULT_STEPS if steps is None else steps, seed=args.seed,
+                          eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                          eval_max_steps=args.eval_max_steps, threads=args.threads)
         out = args.out or f"runs/{args.preset}-{args.env}-s{args.seed}"
         trainer = start_run(out, RunConfig(actor_cfg, td3_cfg, loop))
     history = trainer.train(progress=not args.quiet)

@@ -251,7 +251,14 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
     if not (run_dir / "run.json").is_file():
         raise LisanError(f"{run_dir} holds no run (no run.json)")
     state_path = run_dir / "resume.pt"
-    run = RunConfig.from_dict(json.loads((run_dir / "run.json").read_text()))
+    try:
+        run = RunConfig.from_dict(json.loads((run_dir / "run.json").read_text()))
+    except LisanError:
+        raise
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:  # bad JSON, missing or unknown fields
+        first = (str(exc).strip().splitlines() or [""])[0][:120]
+        raise LisanError(f"{run_dir / 'run.json'}: not a readable run configuration "
+                         f"({type(exc).__name__}: {first})") from None
     if total_steps is not None:
         run.loop.total_steps = total_steps
     trainer = Trainer(run_dir, run)

@@ -1,0 +1,150 @@
+"""TD3 training throughput: updates per second of every actor preset, and of the plain reference.
+
+Each measurement is `agent.update(batch)` on a filled replay buffer (critic update every call, actor and
+target updates every second call, as in training), at the environment's sizes (Hopper: obs 11, act 3)
+and the paper's network sizes (actor 256-256, T = 5, populations 10; critics 256-256). The plain
+per-timestep implementation of the PopSAN network (training.reference.ReferenceActor) runs in the same
+process on the same inputs, so the ratio column is the speed-up of each preset over it.
+
+Repeats are interleaved across the variants (variant A, B, ..., then again), so a slow phase of a
+shared machine hits all variants alike; the table shows the median over repeats.
+
+    python benchmarks/bench_training.py [--repeats 5] [--updates 200] [--threads 1] [--json [PATH]]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
+
+from lisan_deploy.config import preset_config  # noqa: E402
+from training.actor import build_actor  # noqa: E402
+from training.buffer import ReplayBuffer  # noqa: E402
+from training.reference import ReferenceActor  # noqa: E402
+from training.td3 import TD3Agent, TD3Config  # noqa: E402
+
+PRESETS = ("dan", "popsan", "popsan-sr", "popsan-li", "lisan")
+REFERENCE = "popsan (reference)"
+
+
+def env_sizes(env: str) -> tuple[int, int, float, str]:
+    """(obs_dim, act_dim, act_limit, source) from the environment, or Hopper's sizes if it cannot be made."""
+    try:
+        from lisan_deploy.envs import make_env
+
+        e = make_env(env)
+        sizes = (int(np.prod(e.observation_space.shape)), int(np.prod(e.action_space.shape)),
+                 float(e.action_space.high.max()), e.spec.id)
+        e.close()
+        return sizes
+    except Exception as exc:  # no MuJoCo here: the sizes of Hopper-v5
+        return 11, 3, 1.0, f"Hopper-v5 sizes (environment unavailable: {type(exc).__name__})"
+
+
+def filled_buffer(obs_dim: int, act_dim: int, n: int, seed: int) -> ReplayBuffer:
+    rng = np.random.default_rng(seed)
+    buf = ReplayBuffer(obs_dim, act_dim, n)
+    obs = rng.normal(size=(n + 1, obs_dim)).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
+    rew = rng.normal(size=n).astype(np.float32)
+    for i in range(n):
+        buf.add(obs[i], act[i], float(rew[i]), obs[i + 1], bool(rng.random() < 0.01))
+    return buf
+
+
+def make_agent(name: str, obs_dim: int, act_dim: int, act_limit: float, batch: int, seed: int) -> TD3Agent:
+    torch.manual_seed(seed)
+    preset = "popsan" if name == REFERENCE else name
+    cfg = preset_config(preset, obs_dim=obs_dim, act_dim=act_dim, act_limit=act_limit)
+    actor = build_actor(cfg)
+    if name == REFERENCE:
+        actor = ReferenceActor(actor)
+    agent = TD3Agent(actor, TD3Config(batch_size=batch))
+    # statistics as after some training, so normalisation is not the identity
+    actor.obs_norm.update(np.random.default_rng(seed).normal(0.5, 2.0, size=(1000, obs_dim)))
+    return agent
+
+
+def time_updates(agent: TD3Agent, buf: ReplayBuffer, rng: np.random.Generator, updates: int, batch: int) -> float:
+    batches = [buf.sample(batch, rng) for _ in range(updates)]  # sampling is not what is measured
+    t0 = time.perf_counter()
+    for b in batches:
+        agent.update(b)
+    return updates / (time.perf_counter() - t0)
+
+
+def run(args) -> dict:
+    torch.set_num_threads(args.threads)
+    obs_dim, act_dim, act_limit, source = env_sizes(args.env)
+    buf = filled_buffer(obs_dim, act_dim, args.buffer, args.seed)
+    names = [*PRESETS, REFERENCE]
+    agents = {n: make_agent(n, obs_dim, act_dim, act_limit, args.batch_size, args.seed) for n in names}
+    rngs = {n: np.random.default_rng(args.seed + 1) for n in names}
+    for n in names:  # warm-up: allocator, first-call overheads, optimiser state
+        time_updates(agents[n], buf, rngs[n], args.warmup, args.batch_size)
+    samples: dict[str, list[float]] = {n: [] for n in names}
+    for r in range(args.repeats):
+        for n in names:
+            samples[n].append(time_updates(agents[n], buf, rngs[n], args.updates, args.batch_size))
+        if not args.quiet:
+            print(f"repeat {r + 1}/{args.repeats} done", file=sys.stderr, flush=True)
+    median = {n: statistics.median(s) for n, s in samples.items()}
+    ref = median[REFERENCE]
+    return {
+        "env": source, "obs_dim": obs_dim, "act_dim": act_dim, "batch_size": args.batch_size,
+        "updates_per_repeat": args.updates, "repeats": args.repeats, "threads": args.threads,
+        "torch": torch.__version__, "python": platform.python_version(), "machine": platform.machine(),
+        "results": [{"variant": n, "updates_per_s": median[n], "min": min(samples[n]), "max": max(samples[n]),
+                     "ratio_to_reference": median[n] / ref, "samples": samples[n]} for n in names],
+    }
+
+
+def table(res: dict) -> str:
+    lines = [f"TD3 updates/s: {res['env']} (obs {res['obs_dim']}, act {res['act_dim']}), batch {res['batch_size']}, "
+             f"{res['threads']} thread(s), median of {res['repeats']} x {res['updates_per_repeat']} updates, "
+             f"torch {res['torch']}",
+             f"{'variant':<20} {'updates/s':>10} {'min':>8} {'max':>8} {'x reference':>12}",
+             "-" * 62]
+    for r in res["results"]:
+        lines.append(f"{r['variant']:<20} {r['updates_per_s']:>10.1f} {r['min']:>8.1f} {r['max']:>8.1f} "
+                     f"{r['ratio_to_reference']:>12.2f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--repeats", type=int, default=5, help="timed repeats per variant (median reported)")
+    p.add_argument("--updates", type=int, default=200, help="TD3 updates per timed repeat")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    p.add_argument("--json", nargs="?", const="-", default=None, metavar="PATH",
+                   help="also write the results as JSON to PATH (to stdout without PATH)")
+    p.add_argument("--env", default="hopper", help="environment whose sizes are used (default hopper)")
+    p.add_argument("--batch-size", type=int, default=100)
+    p.add_argument("--buffer", type=int, default=20_000, help="transitions in the filled replay buffer")
+    p.add_argument("--warmup", type=int, default=20, help="untimed updates per variant first")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    args = p.parse_args(argv)
+    if args.repeats < 1 or args.updates < 1 or args.threads < 1:
+        p.error("--repeats, --updates and --threads must be at least 1")
+    res = run(args)
+    print(table(res))
+    if args.json == "-":
+        print(json.dumps(res, indent=2))
+    elif args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
