@@ -239,8 +239,8 @@ def start_run(run_dir: str | Path, run: RunConfig) -> Trainer:
     run_dir = Path(run_dir)
     if (run_dir / "resume.pt").exists() or (run_dir / "run.json").exists():
         raise LisanError(f"{run_dir} already holds a run: continue it with --resume {run_dir}")
+    trainer = Trainer(run_dir, run)  # bad names fail here, before anything is written
     run_dir.mkdir(parents=True, exist_ok=True)
-    trainer = Trainer(run_dir, run)
     write_text_atomic(run_dir / "run.json", json.dumps(trainer.run.to_dict(), indent=2))
     return trainer
 
