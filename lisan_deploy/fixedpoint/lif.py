@@ -167,29 +167,28 @@ class IntegerLIF:
         ff = self.feedforward(x).astype(np.float64)
         T, B, N = ff.shape
         spikes = np.zeros((T, B, N), np.float64)
-        volts = np.empty((T, B, N), np.float64)
-        currents = np.empty((T, B, N), np.float64)
-        alpha_a, alpha_b = self.current_decay / DECAY_ONE, self.voltage_decay / DECAY_ONE
+        # state[t] = (c(t), v(t)): one multiply and one truncation decay both.
+        state = np.empty((T, 2, B, N), np.float64)
+        decay = np.array([self.current_decay, self.voltage_decay], np.float64).reshape(2, 1, 1) / DECAY_ONE
         theta = self.threshold.astype(np.float64)
         m = self.spike_matrix
         hard = self.reset == "hard"
         clip_c, clip_v = self.saturation_reachable(T)
         for t in range(T):
-            c, v = currents[t], volts[t]
+            cv = state[t]
+            c, v = cv[0], cv[1]
             if t == 0:
                 c[...] = ff[0]
             else:
-                np.multiply(currents[t - 1], alpha_a, out=c)
-                np.trunc(c, out=c)
+                np.multiply(state[t - 1], decay, out=cv)
+                np.trunc(cv, out=cv)
                 c += ff[t]
             if clip_c:
                 saturate(c)
             if t == 0:
-                v[...] = c  # the saturated current: v(1) = c(1)
+                v[...] = c
             else:
                 o = spikes[t - 1]
-                np.multiply(volts[t - 1], alpha_b, out=v)
-                np.trunc(v, out=v)
                 if hard:
                     v -= v * o
                 if m is not None:
@@ -198,6 +197,7 @@ class IntegerLIF:
             if clip_v:
                 saturate(v)
             np.greater(v, theta, out=spikes[t])
+        currents, volts = state[:, 0], state[:, 1]
         if record:
             return spikes, volts.astype(np.int32), currents.astype(np.int32)
         return spikes
