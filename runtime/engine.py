@@ -4,7 +4,7 @@
     e = encoder.run(q)                    int32 (T, B, obs_dim * pop)
     o_l = layers[l].run(o_{l-1})          int32 (T, B, N_l) spikes, l = 1..L (o_0 = e)
     n = sum_t o_L(t)                      int32 (B, act_dim * pop)
-    y, action = decoder.run(n)            int32 and float32 (B, act_dim)
+    y, action, p = decoder.run(n)         int32, float32 and int32 (B, act_dim)
 
 Each stage's equations are in its docstring in lisan_deploy/fixedpoint/.
 """
@@ -69,8 +69,8 @@ class Engine:
                 x = layer.run(x)
             spikes.append(x)
         counts = x.sum(0, dtype=np.int32)
-        y, action = n.decoder.run(counts)
-        return EngineResult(action, y, q, n.decoder.pre_activation(counts), counts, e, spikes, volts, currents)
+        y, action, p = n.decoder.run(counts)
+        return EngineResult(action, y, q, p, counts, e, spikes, volts, currents)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """One observation (obs_dim,) -> one float32 action (act_dim,)."""

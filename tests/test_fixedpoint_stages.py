@@ -203,7 +203,8 @@ def test_decoder_by_hand():
     # [0,20,0]: p = -33; i = -((99+8) >> 4) = -6 -> clip -3 -> -16000
     # [1,0,0]: p = 10; i = (30+8) >> 4 = 2 -> 12000
     assert dec.pre_activation(counts)[:, 0].tolist() == [11, -3, 47, 2, -33, 10]
-    y, action = dec.run(counts)
+    y, action, p = dec.run(counts)
+    assert p[:, 0].tolist() == [11, -3, 47, 2, -33, 10]
     assert y[:, 0].tolist() == [12000, -6000, 16000, 0, -16000, 12000]
     assert action.dtype == np.float32
     # action = y * 2 / 16384 (exact in float32 here)
@@ -217,7 +218,7 @@ def test_quantized_decoder_follows_tanh():
     dec = quantize_decoder(w, b, T, act_limit=1.5, bits=8)
     assert np.abs(dec.weights).max() == 127
     counts = rng.integers(0, T + 1, size=(400, 20)).astype(np.int32)
-    y, action = dec.run(counts)
+    y, action, _ = dec.run(counts)
     want = np.tanh((counts.reshape(400, 2, 10) / T * w).sum(-1) + b) * 1.5
     # 8-bit weights: pre-activation error <= 0.5 step per weight * 10 weights; tanh' <= 1
     assert np.abs(action - want).max() < 0.05

@@ -61,11 +61,11 @@ class IntegerDecoder:
         n = counts.reshape(counts.shape[0], self.act_dim, self.pop)
         return (n * self.weights).sum(-1, dtype=np.int32) + self.bias
 
-    def run(self, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Spike counts -> (integer action y (B, act_dim) int32, float32 action)."""
+    def run(self, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Spike counts -> (integer action y, float32 action, pre-activation p), each (B, act_dim)."""
         p = self.pre_activation(counts)
         i = (np.abs(p) * self.index_mult + (1 << (self.index_shift - 1))) >> self.index_shift
-        i = np.where(p < 0, -i, i)
+        i[p < 0] *= -1
         L = self.half_table
         y = self.table[np.clip(i, -L, L) + L]
-        return y, y.astype(np.float32) * np.float32(self.act_limit / (1 << ACTION_FRAC_BITS))
+        return y, y.astype(np.float32) * np.float32(self.act_limit / (1 << ACTION_FRAC_BITS)), p

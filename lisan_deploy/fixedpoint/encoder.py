@@ -14,6 +14,11 @@ with E = stim_bits (A = 2^E stands for a stimulation of 1.0). Over timesteps t =
     pop:      e(t) = A  (graded; the first spiking layer then divides its input sum by 2^E)
 
 THETA = round(theta 2^E) (theta = 0.999 in PopSAN). The bound analysis proves d S + 2^(R-1) < 2^31.
+
+`run` computes pop-det in closed form: by induction on t, the number of spikes up to t is
+n(t) = #{k >= 1 : k THETA < t A} = max(0, ceil(t A / THETA) - 1), provided a neuron can fire at most
+once per step, which holds while T (A - THETA) < THETA (checked on construction: A <= 2^E).
+Then e(t) = n(t) - n(t-1): the same spikes as the recurrence, in a few array operations.
 """
 
 from __future__ import annotations
@@ -48,6 +53,8 @@ class GaussianEncoder:
             raise ValueError("encoder widths, shift, threshold and timesteps must be positive")
         if np.any(self.table < 0) or np.any(self.table > (1 << self.stim_bits)):
             raise ValueError("encoder table entries must lie in [0, 2^stim_bits]")
+        if self.coding == "pop-det" and self.timesteps * (int(self.table.max()) - self.threshold) >= self.threshold:
+            raise ValueError("encoder threshold too low for its table: a neuron could fire twice in one step")
 
     @property
     def size(self) -> int:
@@ -65,10 +72,7 @@ class GaussianEncoder:
         a = self.stimulation(q)
         if self.coding == "pop":
             return np.broadcast_to(a, (self.timesteps, *a.shape))
-        out = np.empty((self.timesteps, *a.shape), np.int32)
-        u = np.zeros_like(a)
-        for t in range(self.timesteps):
-            u += a
-            np.greater(u, self.threshold, out=out[t])
-            u -= out[t] * self.threshold
-        return out
+        t = np.arange(1, self.timesteps + 1, dtype=np.int32).reshape(-1, 1, 1)
+        n = (t * a + (self.threshold - 1)) // self.threshold - 1   # ceil(t A / THETA) - 1
+        np.maximum(n, 0, out=n)
+        return np.diff(n, axis=0, prepend=0).astype(np.int32)
