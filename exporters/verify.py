@@ -147,12 +147,9 @@ def check_hashes(log) -> tuple[dict, str]:
 
 
 def plot_report(report: dict, log, path: str) -> None:
-    import matplotlib
+    from lisan_deploy.plotting import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from lisan_deploy.atomic import atomic_path
+    plt = pyplot()
 
     fa, la = report["float_actions"], report["logged_actions"]
     fig = plt.figure(figsize=(11, 7))
@@ -179,10 +176,7 @@ def plot_report(report: dict, log, path: str) -> None:
     ax4.bar([r["layer"] for r in report["layers"]], [100 * r["agreement"] for r in report["layers"]])
     ax4.set_ylim(min(90, min(100 * r["agreement"] for r in report["layers"]) - 1), 100)
     ax4.set_ylabel("spike agreement (%)")
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

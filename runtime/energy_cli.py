@@ -132,12 +132,9 @@ def print_report(r: dict, name: str) -> None:
 
 
 def plot(r: dict, path: str, per_step: np.ndarray | None, episodes) -> None:
-    import matplotlib
+    from lisan_deploy.plotting import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from lisan_deploy.atomic import atomic_path
+    plt = pyplot()
 
     n_ax = 2 if per_step is not None else 1
     fig, axes = plt.subplots(1, n_ax, figsize=(6 * n_ax, 4.2), squeeze=False)
@@ -158,10 +155,7 @@ def plot(r: dict, path: str, per_step: np.ndarray | None, episodes) -> None:
         ax2.plot(per_step[first], lw=0.8)
         ax2.set_xlabel("step (first episode)")
         ax2.set_ylabel("SynOps per action")
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

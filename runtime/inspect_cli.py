@@ -68,12 +68,9 @@ def print_summary(s: dict) -> None:
 
 
 def plot_log(log, path: str) -> None:
-    import matplotlib
+    from lisan_deploy.plotting import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from lisan_deploy.atomic import atomic_path
+    plt = pyplot()
 
     steps = log.messages.get("/step", [])
     t = np.array([ts for ts, _ in steps]) / 1e9
@@ -96,10 +93,7 @@ def plot_log(log, path: str) -> None:
     axes[2].set_ylabel("firing rate")
     axes[2].set_xlabel("simulated time (s)")
     fig.suptitle(str(log.path.name))
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -212,12 +212,9 @@ def write_curve_csv(history: list[dict], path: Path) -> None:
 def write_curve_plot(history: list[dict], path: Path, title: str) -> None:
     if not history:
         return
-    import matplotlib
+    from lisan_deploy.plotting import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from lisan_deploy.atomic import atomic_path
+    plt = pyplot()
 
     steps = np.array([h["step"] for h in history])
     mean = np.array([h["eval_return"] for h in history])
@@ -229,10 +226,7 @@ def write_curve_plot(history: list[dict], path: Path, title: str) -> None:
     ax.set_ylabel("evaluation return (mean ± std)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def start_run(run_dir: str | Path, run: RunConfig) -> Trainer:
