@@ -1,0 +1,41 @@
+"""The deployment side (lisan_deploy/, runtime/) imports and runs with torch unavailable."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import torch
+
+from exporters.float_spec import spec_from_actor
+from exporters.netlist_export import build_netlist
+from lisan_deploy.config import preset_config
+from lisan_deploy.netlist import save_netlist
+from training.actor import build_actor
+
+BLOCK_TORCH = "import sys; sys.modules['torch'] = None\n"
+
+
+def test_lisan_run_without_torch(tmp_path):
+    torch.manual_seed(0)
+    actor = build_actor(preset_config("lisan", obs_dim=11, act_dim=3, hidden=(16, 16)))
+    path = tmp_path / "a.int8.netlist.json"
+    save_netlist(build_netlist(spec_from_actor(actor), 8, {"preset": "lisan", "env_id": "Hopper-v5"}), path)
+    code = BLOCK_TORCH + (
+        "from runtime.cli import main\n"
+        f"raise SystemExit(main([{str(path)!r}, '--max-steps', '20', '--json', '--log', {str(tmp_path / 'r.mcap')!r}]))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["episodes"][0]["length"] >= 1
+    code = BLOCK_TORCH + (
+        "import torch\n")  # the block itself works: importing torch fails
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode != 0
+    code = BLOCK_TORCH + (
+        "from runtime.inspect_cli import main as inspect\n"
+        "from runtime.energy_cli import main as energy\n"
+        f"assert inspect([{str(tmp_path / 'r.mcap')!r}, '--json']) == 0\n"
+        f"assert energy([{str(path)!r}, '--log', {str(tmp_path / 'r.mcap')!r}, '--control-rate', '125', '--json']) == 0\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
