@@ -39,8 +39,8 @@ def main() -> int:
     args = p.parse_args()
     torch.set_num_threads(1)
 
-    from exporters.calibrate import rollout_observations
-    from exporters.fidelity import episode_returns, open_loop_fidelity
+    from exporters.fidelity import open_loop_fidelity
+    from lisan_deploy.rollout import episode_returns, rollout_observations
     from exporters.float_spec import spec_from_actor
     from exporters.netlist_export import build_netlist
     from runtime.engine import Engine

@@ -88,7 +88,7 @@ def main() -> int:
     check(inspect_main([str(log_path), "--plot", str(out / "inspect.png")]), "lisan-inspect")
 
     # The final table, from the files the stages wrote.
-    from exporters.fidelity import episode_returns
+    from lisan_deploy.rollout import episode_returns
     from lisan_deploy.energy import ENERGY_MODELS
     from runtime.energy_cli import measured_counts, report
 

@@ -1,4 +1,4 @@
-"""Calibration observations (rollouts of the float actor) and the netlist's spike/energy statistics."""
+"""The netlist's spike, SynOp and energy statistics on calibration observations."""
 
 from __future__ import annotations
 
@@ -6,23 +6,6 @@ import numpy as np
 
 from lisan_deploy.energy import ENERGY_MODELS, stage_energy_pj
 from lisan_deploy.synops import ann_macs, count_per_sample, projections
-
-
-def rollout_observations(policy, env_id: str, episodes: int, seed: int, max_steps: int = 1000) -> np.ndarray:
-    """Observations visited by `policy` (numpy obs -> action) over seeded episodes (seed, seed+1, ...)."""
-    from lisan_deploy.envs import make_env
-
-    env = make_env(env_id)
-    seen = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        for _ in range(max_steps):
-            seen.append(obs)
-            obs, _, terminated, truncated, _ = env.step(policy(obs))
-            if terminated or truncated:
-                break
-    env.close()
-    return np.asarray(seen, dtype=np.float32)
 
 
 def spike_statistics(netlist, engine_result, hidden: tuple[int, ...], source: str) -> dict:

@@ -47,7 +47,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from runtime.engine import Engine
     from training.checkpoint import load_actor
 
-    from .calibrate import rollout_observations, spike_statistics
+    from lisan_deploy.rollout import rollout_observations
+
+    from .calibrate import spike_statistics
     from .float_spec import spec_from_actor
     from .netlist_export import build_netlist, file_sha256
 

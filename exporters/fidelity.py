@@ -1,4 +1,4 @@
-"""How closely a fixed-point netlist follows its float actor: spikes, actions, closed-loop return."""
+"""How closely a fixed-point netlist follows its float actor: spikes and actions on the same observations."""
 
 from __future__ import annotations
 
@@ -20,21 +20,3 @@ def open_loop_fidelity(actor, engine, obs: np.ndarray) -> dict:
     enc = {"layer": "encoder", "agreement": float((res.encoder == ref["encoder"].numpy()).mean())}
     return {"encoder": enc, "layers": layers, "action_error_mean": float(err.mean()),
             "action_error_max": float(err.max()), "observations": int(obs.shape[0])}
-
-
-def episode_returns(policy, env_id: str, seeds, max_steps: int = 1000) -> np.ndarray:
-    from lisan_deploy.envs import make_env
-
-    env = make_env(env_id)
-    returns = []
-    for seed in seeds:
-        obs, _ = env.reset(seed=int(seed))
-        total = 0.0
-        for _ in range(max_steps):
-            obs, reward, terminated, truncated, _ = env.step(policy(obs))
-            total += float(reward)
-            if terminated or truncated:
-                break
-        returns.append(total)
-    env.close()
-    return np.asarray(returns)

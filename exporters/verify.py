@@ -200,7 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
            "steps": report["steps"], "layers": report["layers"],
            "action_error_mean": report["action_error_mean"], "action_error_max": report["action_error_max"]}
     if args.closed_loop:
-        from exporters.fidelity import episode_returns
+        from lisan_deploy.rollout import episode_returns
 
         episodes = log.topic("/episode")
         seeds = [e["seed"] for e in episodes]

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from lisan_deploy.rollout import run_episode
+
 
 @dataclass
 class EvalResult:
@@ -24,20 +26,6 @@ class EvalResult:
     @property
     def std(self) -> float:
         return float(self.returns.std())
-
-
-@torch.no_grad()
-def run_episode(policy, env, seed: int, max_steps: int) -> tuple[float, int]:
-    """One episode of `policy` (numpy obs -> numpy action) from `env.reset(seed=seed)`."""
-    obs, _ = env.reset(seed=seed)
-    total, steps = 0.0, 0
-    while steps < max_steps:
-        obs, reward, terminated, truncated, _ = env.step(policy(obs))
-        total += float(reward)
-        steps += 1
-        if terminated or truncated:
-            break
-    return total, steps
 
 
 def torch_policy(actor: torch.nn.Module):
