@@ -161,3 +161,19 @@ def test_bad_config_in_checkpoint(tmp_path):
 def test_missing_file(tmp_path):
     _assert_one_line_error(tmp_path / "nope.pt", "not found")
     _assert_one_line_error(tmp_path, "not found")  # a directory is not a checkpoint file
+
+
+def test_resume_state_with_missing_keys_is_a_one_line_error(tmp_path):
+    """A resume.pt with the right format tag but missing fields is refused, not a KeyError."""
+    import torch as _torch
+
+    from lisan_deploy.config import preset_config as _preset
+    from training.td3 import TD3Config as _TD3
+    from training.train import LoopConfig as _Loop, RunConfig as _Run, resume_run as _resume, start_run as _start
+
+    run = _Run(_preset("dan", hidden=(8,)), _TD3(critic_hidden=(8,), start_steps=10, buffer_size=100),
+               _Loop(env="Pendulum-v1", total_steps=20, eval_every=20, eval_episodes=1, eval_max_steps=5))
+    _start(tmp_path / "r", run)
+    _torch.save({"format": "lisan-train-state", "version": 1}, tmp_path / "r" / "resume.pt")
+    with pytest.raises(LisanError, match="damaged training state"):
+        _resume(tmp_path / "r")

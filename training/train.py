@@ -260,7 +260,10 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
         state = load_torch_file(state_path, "training state")
         if state.get("format") != "lisan-train-state":
             raise LisanError(f"{state_path}: not a lisan-deploy training state")
-        trainer.load_state_dict(state)
+        try:
+            trainer.load_state_dict(state)
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise LisanError(f"{state_path}: damaged training state ({type(exc).__name__}: {str(exc)[:100]})") from None
     if total_steps is not None:
         write_text_atomic(run_dir / "run.json", json.dumps(trainer.run.to_dict(), indent=2))
     return trainer
