@@ -37,7 +37,7 @@ def layer_bounds(layer, x_max: int, timesteps: int | None) -> dict:
     v_bound = (min(c_bound, STATE_MAX) + lat + decrement) * _geometric(layer.voltage_decay / DECAY_ONE, timesteps)
     decay_product = STATE_MAX * DECAY_ONE
     pre_saturation_sum = 3 * STATE_MAX
-    ok = (acc < FLOAT_EXACT[layer.exact_dtype] and shifted <= INT32_MAX and lat < 2 ** 24
+    ok = (acc < FLOAT_EXACT[layer.exact_dtype] and shifted <= INT32_MAX and lat + decrement < 2 ** 24
           and decay_product <= INT32_MAX and pre_saturation_sum <= INT32_MAX and ff <= INT32_MAX - STATE_MAX)
     finite = lambda x: int(np.ceil(x)) if np.isfinite(x) else None  # noqa: E731
     return {

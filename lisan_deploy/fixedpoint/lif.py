@@ -140,7 +140,7 @@ class IntegerLIF:
             m += self.lateral_weights.astype(np.float32) * (1 << self.weight_shift)
         if self.reset == "soft":
             m[np.arange(n), np.arange(n)] -= self.reset_decrement
-        return np.ascontiguousarray(m.T, dtype=np.float64) if m.any() else None
+        return np.ascontiguousarray(m.T, dtype=np.float32) if m.any() else None
 
     def feedforward(self, x: np.ndarray) -> np.ndarray:
         """ff(t) for all timesteps: (T, B, M) spikes or stimulation -> (T, B, N) int32."""
@@ -156,17 +156,18 @@ class IntegerLIF:
         return acc.reshape(T, B, self.size)
 
     def run(self, x: np.ndarray, record: bool = False):
-        """(T, B, M) inputs -> spikes (T, B, N) as 0.0/1.0; with `record` also v and c, (T, B, N) int32.
+        """(T, B, M) inputs -> spikes (T, B, N) float32 0/1; with `record` also v and c, (T, B, N) int32.
 
         The state is carried in float64 holding integers, which is exact: every value is an integer
         of magnitude below 2^21, a product with D / 4096 (a 12-bit dyadic fraction) needs at most 33
         significant bits, truncation and integer sums below 2^53 are exact. It computes the int32
         equations above bit for bit (the ONNX model, in int32, is tested against it) with half the
-        numpy operations of int32 truncating division.
+        numpy operations of int32 truncating division. The spike matrix product is float32: its sums
+        are integers below 2^24 (the bound analysis checks the rows of W_N 2^K - diag(R)).
         """
         ff = self.feedforward(x).astype(np.float64)
         T, B, N = ff.shape
-        spikes = np.zeros((T, B, N), np.float64)
+        spikes = np.zeros((T, B, N), np.float32)  # float32: o @ m in float32 is exact and twice as fast
         # state[t] = (c(t), v(t)): one multiply and one truncation decay both.
         state = np.empty((T, 2, B, N), np.float64)
         decay = np.array([self.current_decay, self.voltage_decay], np.float64).reshape(2, 1, 1) / DECAY_ONE
