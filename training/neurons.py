@@ -107,7 +107,7 @@ class SpikingRecurrence(torch.autograd.Function):
         else:
             dv_dv, dv_ds = None, None
         grad_ff = torch.empty_like(volts)
-        grad_lat = torch.zeros_like(lateral) if ctx.has_lateral else None
+        grad_v = torch.empty_like(volts) if ctx.has_lateral else None  # dL/dV(t), kept for dL/dW_N
         dv_next = None  # dL/dV(t+1)
         for t in range(T - 1, -1, -1):
             if dv_next is None:
@@ -119,16 +119,21 @@ class SpikingRecurrence(torch.autograd.Function):
                     ds = torch.addcmul(grad_spikes[t], dv_next, dv_ds[t])
                 else:
                     ds = torch.add(grad_spikes[t], dv_next, alpha=-beta * vth)
-                if grad_lat is not None:
+                if ctx.has_lateral:
                     ds.addmm_(dv_next, lateral)
-                    grad_lat.addmm_(dv_next.t(), spikes[t])
                 dv = ds.mul_(surr[t])
                 if dv_dv is not None:
                     dv.addcmul_(dv_next, dv_dv[t])
                 else:
                     dv.add_(dv_next, alpha=beta)
                 torch.add(dv, grad_ff[t + 1], alpha=a, out=grad_ff[t])  # dL/dI(t) = dL/dV(t) + a dL/dI(t+1)
+            if grad_v is not None:
+                grad_v[t].copy_(dv)
             dv_next = dv
+        grad_lat = None
+        if ctx.has_lateral:  # dL/dW_N = sum_t dL/dV(t+1)^T O(t), one matrix product over all timesteps
+            N = volts.shape[2]
+            grad_lat = grad_v[1:].reshape(-1, N).t() @ spikes[:-1].reshape(-1, N)
         return grad_ff, grad_lat, None
 
 
