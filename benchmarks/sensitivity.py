@@ -27,6 +27,9 @@ def main() -> int:
     src.add_argument("--popsan", help="a folder with PopSAN's actor_state_dict.pt and obs_normalization.json")
     p.add_argument("--rel", type=float, nargs="+", default=[1e-3, 2.3e-3], help="noise std relative to max |w|")
     p.add_argument("--episodes", type=int, default=2, help="episodes of observations")
+    p.add_argument("--returns", type=int, default=0,
+                   help="also the closed-loop return of the perturbed float actor over seeds 0..N-1, against the "
+                        "unperturbed one (how much of a return difference perturbations alone explain)")
     args = p.parse_args()
     torch.set_num_threads(1)
     sys.path.insert(0, str(Path(__file__).parent))
@@ -54,6 +57,14 @@ def main() -> int:
             tr = noisy.trace(obs)
             agree = " / ".join(f"{100 * float((a == b).float().mean()):.2f}" for a, b in zip(ref["spikes"], tr["spikes"]))
             print(f"{rel:>20.4f}  {agree}")
+            if args.returns:
+                from lisan_deploy.rollout import episode_returns
+
+                seeds = range(args.returns)
+                base = episode_returns(torch_policy(actor), env_id, seeds).mean()
+                moved = episode_returns(torch_policy(noisy), env_id, seeds).mean()
+                print(f"{'':>20}  return over seeds 0..{args.returns - 1}: {moved:.1f} perturbed vs {base:.1f} "
+                      f"({100 * moved / base:.1f} %)")
     return 0
 
 
