@@ -199,23 +199,35 @@ def save_netlist(netlist: Netlist, path: str | Path) -> dict:
     return doc
 
 
+def _parse(path: Path, raw: bytes) -> dict:
+    try:
+        return json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LisanError(f"{path}: not a JSON document ({exc})") from None
+
+
 def load_netlist_document(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise LisanError(f"netlist not found: {path}")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise LisanError(f"{path}: not a JSON document ({exc})") from None
-    return doc
+    return _parse(path, path.read_bytes())
 
 
-def load_netlist(path: str | Path) -> Netlist:
-    doc = load_netlist_document(path)
+def read_netlist(path: str | Path) -> tuple[Netlist, str, bytes]:
+    """Read a netlist file once: (netlist, its content hash, the file's bytes), every check applied."""
+    path = Path(path)
+    if not path.is_file():
+        raise LisanError(f"netlist not found: {path}")
+    raw = path.read_bytes()
+    doc = _parse(path, raw)
     try:
         netlist = Netlist.from_dict(doc)
     except LisanError as exc:
         raise LisanError(f"{path}: {exc}") from None
     if doc.get("content_hash") != content_hash(doc):
         raise LisanError(f"{path}: content hash does not match the document (edited or damaged)")
-    return netlist
+    return netlist, doc["content_hash"], raw
+
+
+def load_netlist(path: str | Path) -> Netlist:
+    return read_netlist(path)[0]

@@ -44,7 +44,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from lisan_deploy import __version__
     from lisan_deploy.energy import load_energy_model
     from lisan_deploy.envs import make_env, resolve_env_id
-    from lisan_deploy.netlist import Netlist, load_netlist_document
+    from lisan_deploy.netlist import read_netlist
 
     from .backends import make_backend
     from .closed_loop import run_episodes
@@ -53,14 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.episodes < 1 or args.max_steps < 1:
         raise LisanError("--episodes and --max-steps must be at least 1")
     path = Path(args.netlist)
-    raw = path.read_bytes() if path.is_file() else None
-    if raw is None:
-        raise LisanError(f"netlist not found: {path}")
-    doc = load_netlist_document(path)
-    from lisan_deploy.netlist import content_hash, load_netlist
-
-    netlist: Netlist = load_netlist(path)
-    chash = doc["content_hash"]
+    netlist, chash, raw = read_netlist(path)  # one read: the log attaches these very bytes
     env_id = resolve_env_id(args.env or netlist.provenance["env_id"])
     env = make_env(env_id)
     obs_dim, act_dim = int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))

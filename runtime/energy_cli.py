@@ -162,10 +162,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from lisan_deploy.energy import load_energy_model
     from lisan_deploy.errors import LisanError
-    from lisan_deploy.netlist import load_netlist, load_netlist_document
+    from lisan_deploy.netlist import read_netlist
 
-    netlist = load_netlist(args.netlist)
-    chash = load_netlist_document(args.netlist)["content_hash"]
+    netlist, chash, _ = read_netlist(args.netlist)
     model = load_energy_model(args.model)
     rate = args.control_rate
     if rate is None:
