@@ -3,8 +3,10 @@
 Each measurement is `agent.update(batch)` on a filled replay buffer (critic update every call, actor and
 target updates every second call, as in training), at the environment's sizes (Hopper: obs 11, act 3)
 and the paper's network sizes (actor 256-256, T = 5, populations 10; critics 256-256). The plain
-per-timestep implementation of the PopSAN network (training.reference.ReferenceActor) runs in the same
-process on the same inputs, so the ratio column is the speed-up of each preset over it.
+per-timestep implementation (training.reference.ReferenceActor, written as PopSAN's public code is)
+runs in the same process on the same inputs for the `popsan` network and for the `lisan` network, so
+the ratio columns are the speed-up of each preset over the PopSAN reference and, for lisan, over the
+plain implementation of the same network (the lateral products are work that PopSAN does not do).
 
 Repeats are interleaved across the variants (variant A, B, ..., then again), so a slow phase of a
 shared machine hits all variants alike; the table shows the median over repeats.
@@ -30,11 +32,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a 
 from lisan_deploy.config import preset_config  # noqa: E402
 from training.actor import build_actor  # noqa: E402
 from training.buffer import ReplayBuffer  # noqa: E402
+from training.native import native_recurrence  # noqa: E402
 from training.reference import ReferenceActor  # noqa: E402
 from training.td3 import TD3Agent, TD3Config  # noqa: E402
 
 PRESETS = ("dan", "popsan", "popsan-sr", "popsan-li", "lisan")
 REFERENCE = "popsan (reference)"
+REFERENCES = {"popsan": REFERENCE, "lisan": "lisan (reference)"}  # preset -> its plain implementation
 
 
 def env_sizes(env: str) -> tuple[int, int, float, str]:
@@ -64,10 +68,11 @@ def filled_buffer(obs_dim: int, act_dim: int, n: int, seed: int) -> ReplayBuffer
 
 def make_agent(name: str, obs_dim: int, act_dim: int, act_limit: float, batch: int, seed: int) -> TD3Agent:
     torch.manual_seed(seed)
-    preset = "popsan" if name == REFERENCE else name
+    reference = name.endswith(" (reference)")
+    preset = name.removesuffix(" (reference)")
     cfg = preset_config(preset, obs_dim=obs_dim, act_dim=act_dim, act_limit=act_limit)
     actor = build_actor(cfg)
-    if name == REFERENCE:
+    if reference:
         actor = ReferenceActor(actor)
     agent = TD3Agent(actor, TD3Config(batch_size=batch))
     # statistics as after some training, so normalisation is not the identity
@@ -87,7 +92,7 @@ def run(args) -> dict:
     torch.set_num_threads(args.threads)
     obs_dim, act_dim, act_limit, source = env_sizes(args.env)
     buf = filled_buffer(obs_dim, act_dim, args.buffer, args.seed)
-    names = [*PRESETS, REFERENCE]
+    names = [*PRESETS, *REFERENCES.values()]
     agents = {n: make_agent(n, obs_dim, act_dim, act_limit, args.batch_size, args.seed) for n in names}
     rngs = {n: np.random.default_rng(args.seed + 1) for n in names}
     for n in names:  # warm-up: allocator, first-call overheads, optimiser state
@@ -103,21 +108,25 @@ def run(args) -> dict:
     return {
         "env": source, "obs_dim": obs_dim, "act_dim": act_dim, "batch_size": args.batch_size,
         "updates_per_repeat": args.updates, "repeats": args.repeats, "threads": args.threads,
+        "recurrence": "native" if native_recurrence() is not None else "python",
         "torch": torch.__version__, "python": platform.python_version(), "machine": platform.machine(),
         "results": [{"variant": n, "updates_per_s": median[n], "min": min(samples[n]), "max": max(samples[n]),
-                     "ratio_to_reference": median[n] / ref, "samples": samples[n]} for n in names],
+                     "ratio_to_reference": median[n] / ref,
+                     "ratio_to_own_reference": median[n] / median[REFERENCES[n]] if n in REFERENCES else None,
+                     "samples": samples[n]} for n in names],
     }
 
 
 def table(res: dict) -> str:
     lines = [f"TD3 updates/s: {res['env']} (obs {res['obs_dim']}, act {res['act_dim']}), batch {res['batch_size']}, "
              f"{res['threads']} thread(s), median of {res['repeats']} x {res['updates_per_repeat']} updates, "
-             f"torch {res['torch']}",
-             f"{'variant':<20} {'updates/s':>10} {'min':>8} {'max':>8} {'x reference':>12}",
-             "-" * 62]
+             f"torch {res['torch']}, {res['recurrence']} recurrence",
+             f"{'variant':<20} {'updates/s':>10} {'min':>8} {'max':>8} {'x popsan ref':>13} {'x own ref':>10}",
+             "-" * 74]
     for r in res["results"]:
+        own = r["ratio_to_own_reference"]
         lines.append(f"{r['variant']:<20} {r['updates_per_s']:>10.1f} {r['min']:>8.1f} {r['max']:>8.1f} "
-                     f"{r['ratio_to_reference']:>12.2f}")
+                     f"{r['ratio_to_reference']:>13.2f} {'' if own is None else f'{own:.2f}':>10}")
     return "\n".join(lines)
 
 

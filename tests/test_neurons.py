@@ -16,7 +16,9 @@ import torch
 
 from lisan_deploy.config import preset_config
 from training.actor import SpikingActor, build_actor
-from training.neurons import NeuronParams, SpikingLayer, SpikingRecurrence, lateral_mask
+from training.native import native_recurrence
+from training.neurons import (NeuronParams, SpikingLayer, SpikingRecurrence, lateral_mask, recurrence_backward_python,
+                              run_dynamics_python)
 from training.reference import reference_policy
 from training.surrogate import SpikeFunction
 
@@ -277,8 +279,18 @@ CASES += [("lisan", c, {"lateral": "band", "lateral_k": 4}) for c in ["pop", "po
 CASES += [("popsan-li", "pop-det", {"lateral": "band", "lateral_k": 6})]
 
 
+@pytest.fixture(params=["native", "python"])
+def implementation(request, monkeypatch):
+    """Run a test with the native kernel and again with the Python loops (the fallback)."""
+    if request.param == "python":
+        monkeypatch.setattr("training.neurons.native_recurrence", lambda: None)
+    elif native_recurrence() is None:
+        pytest.skip("native kernel unavailable (no C++ compiler)")
+    return request.param
+
+
 @pytest.mark.parametrize("preset,coding,extra", CASES, ids=[f"{p}-{c}{'-band' if e else ''}" for p, c, e in CASES])
-def test_fast_equals_reference(preset, coding, extra):
+def test_fast_equals_reference(preset, coding, extra, implementation):
     actor = _actor(preset, coding, **extra)
     gen = torch.Generator().manual_seed(7)
     obs = torch.randn(16, 3, generator=gen, dtype=torch.float64) * 1.5
@@ -318,3 +330,40 @@ def test_fast_reference_float32_actions_agree():
     actor = build_actor(cfg)
     obs = torch.randn(64, 5)
     torch.testing.assert_close(actor.policy(obs), reference_policy(actor, obs), rtol=1e-5, atol=1e-5)
+
+
+# --- the native kernel (csrc/spiking_recurrence.cpp) against the Python loops -----------------------------
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("reset,lateral", [("hard", False), ("soft", False), ("hard", True), ("soft", True)])
+def test_native_recurrence_equals_python(reset, lateral, dtype):
+    """Both implementations run the same equations in the same order: the same spikes, voltages and
+    gradients, compared element by element (float64: to 1e-12 where BLAS may sum in another order)."""
+    native = native_recurrence()
+    if native is None:
+        pytest.skip("native kernel unavailable (no C++ compiler)")
+    g = torch.Generator().manual_seed(7)
+    T, Bn, N = 5, 37, 50  # B*N not a multiple of the vector width or of the parallel grain
+    ff = (torch.randn(T, Bn, N, generator=g) * 0.6 + 0.3).to(dtype)
+    lat = (torch.randn(N, N, generator=g) * 0.3).to(dtype) * lateral_mask(N, "full").to(dtype) if lateral else None
+    p = NeuronParams(A, BETA, VTH, WIN, reset)
+    s_py, v_py = run_dynamics_python(ff, lat, p)
+    s_nat, v_nat = native.forward(ff, lat, A, BETA, VTH, reset == "hard")
+    assert 0.05 < s_py.mean() < 0.95  # the comparison sees both spikes and silence
+    if lateral:  # the lateral product is BLAS in both, summed in the same place
+        torch.testing.assert_close(v_nat, v_py, rtol=0, atol=1e-12 if dtype == torch.float64 else 1e-5)
+        assert (s_nat != s_py).float().mean() < 1e-3
+        s_nat, v_nat = s_py, v_py  # compare the backward on the same forward state
+    else:
+        assert torch.equal(s_nat, s_py) and torch.equal(v_nat, v_py)
+    gs = torch.randn(T, Bn, N, generator=g).to(dtype)
+    gf_py, gl_py = recurrence_backward_python(gs, s_py, v_py, lat, p)
+    gf_nat, gl_nat = native.backward(gs, s_nat, v_nat, lat, A, BETA, VTH, WIN, reset == "hard")
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    torch.testing.assert_close(gf_nat, gf_py, rtol=0, atol=tol)
+    assert (gf_py != 0).float().mean() > 0.3
+    if lateral:
+        torch.testing.assert_close(gl_nat, gl_py, rtol=1e-10 if dtype == torch.float64 else 1e-5, atol=tol)
+    else:
+        assert gl_py is None and gl_nat is None

@@ -17,6 +17,11 @@ and over T timesteps t = 1..T the codings produce the encoder output E_ik(t):
 
 theta is the encoder threshold (0.999 in PopSAN). Spikes pass gradients straight through (dE/du = 1,
 dE/dA = 1 for Poisson), as in PopSAN's code. The output is time-major: (T, batch, obs_dim * K).
+
+`pop-det` is the soft-reset neuron of `neurons.py` with current decay 0, voltage decay 1, threshold
+theta and an unbounded surrogate window (dE/du = 1 everywhere), fed A at every timestep, so it runs
+through the same `SpikingRecurrence` (native code where available); the arithmetic is the same as the
+loop above, operation for operation.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from .neurons import NeuronParams, SpikingRecurrence
 from .surrogate import BernoulliST, ThresholdST
 
 
@@ -51,6 +57,10 @@ class PopulationEncoder(nn.Module):
             return a.unsqueeze(0).expand(T, *a.shape)
         if self.coding == "pop-poisson":
             return torch.stack([BernoulliST.apply(a) for _ in range(T)])
+        if self.coding == "pop-det":
+            as_neuron = NeuronParams(current_decay=0.0, voltage_decay=1.0, threshold=self.threshold,
+                                     window=float("inf"), reset="soft")
+            return SpikingRecurrence.apply(a.unsqueeze(0).expand(T, *a.shape), None, as_neuron)
         u = torch.zeros_like(a)
         if self.coding == "pop-uniform":
             u = torch.rand_like(a) * self.threshold

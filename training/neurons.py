@@ -15,7 +15,9 @@ dO/dV = [|V - Vth| < window] (eq. 9); gradients also flow through the reset and 
 
 Speed: the feedforward input of all T timesteps is one matrix product, (T*B, M) x (M, N), and the
 recurrence over T runs in a hand-written autograd function (forward and backward in closed form), so
-autograd records a handful of nodes per layer rather than several per timestep.
+autograd records a handful of nodes per layer rather than several per timestep. The recurrence itself
+runs in native code (csrc/spiking_recurrence.cpp, one pass over the state per timestep) when it can be
+built, and in the Python loops below otherwise; both compute the same equations in the same order.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from .native import native_recurrence
 from .surrogate import surrogate
 
 
@@ -57,9 +60,19 @@ def run_dynamics(feedforward: torch.Tensor, lateral: torch.Tensor | None, p: Neu
     """Run the recurrence on precomputed feedforward input W x(t) + b of shape (T, B, N).
 
     Returns spikes O and voltages V, both (T, B, N). No autograd: `SpikingRecurrence` wraps it.
-    Every step writes into preallocated buffers: at these sizes the cost is the number of tensor
-    operations, not arithmetic.
+    Native code when available (see the module docstring), else `run_dynamics_python`.
     """
+    native = native_recurrence()
+    if native is not None:
+        spikes, volts = native.forward(feedforward, lateral, p.current_decay, p.voltage_decay, p.threshold,
+                                       p.reset == "hard")
+        return spikes, volts
+    return run_dynamics_python(feedforward, lateral, p)
+
+
+def run_dynamics_python(feedforward: torch.Tensor, lateral: torch.Tensor | None, p: NeuronParams):
+    """`run_dynamics` in PyTorch operations. Every step writes into preallocated buffers: at these
+    sizes the cost is the number of tensor operations, not arithmetic."""
     T, B, N = feedforward.shape
     a, beta, vth = p.current_decay, p.voltage_decay, p.threshold
     spikes = feedforward.new_empty(T, B, N)
@@ -76,8 +89,8 @@ def run_dynamics(feedforward: torch.Tensor, lateral: torch.Tensor | None, p: Neu
                 torch.mul(volts[t - 1], beta, out=v).mul_(1.0 - spikes[t - 1]).add_(c)
             else:
                 torch.sub(volts[t - 1], spikes[t - 1], alpha=vth, out=v).mul_(beta).add_(c)
-            if lat_t is not None:
-                v.addmm_(spikes[t - 1], lat_t)
+            if lat_t is not None:  # + W_N O(t-1), summed after the rest as in the native code
+                v.add_(spikes[t - 1] @ lat_t)
         torch.gt(v, vth, out=spikes[t])
     return spikes, volts
 
@@ -96,45 +109,57 @@ class SpikingRecurrence(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_spikes):
         spikes, volts, lateral = ctx.saved_tensors
-        p = ctx.p
-        a, beta, vth = p.current_decay, p.voltage_decay, p.threshold
-        T = spikes.shape[0]
-        surr = surrogate(volts, vth, p.window)  # dO(t)/dV(t), all timesteps at once
-        # dV(t+1)/dV(t) and dV(t+1)/dO(t) (without the lateral part), all timesteps at once.
-        if p.reset == "hard":
-            dv_dv = (1.0 - spikes) * beta
-            dv_ds = volts * (-beta)
+        lateral = lateral if ctx.has_lateral else None
+        native = native_recurrence()
+        if native is not None:
+            p = ctx.p
+            grad_ff, grad_lat = native.backward(grad_spikes, spikes, volts, lateral, p.current_decay,
+                                                p.voltage_decay, p.threshold, p.window, p.reset == "hard")
+            return grad_ff, grad_lat, None
+        return (*recurrence_backward_python(grad_spikes, spikes, volts, lateral, ctx.p), None)
+
+
+def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronParams):
+    """The closed-form backward in PyTorch operations: (dL/d feedforward, dL/dW_N or None)."""
+    has_lateral = lateral is not None
+    a, beta, vth = p.current_decay, p.voltage_decay, p.threshold
+    T = spikes.shape[0]
+    surr = surrogate(volts, vth, p.window)  # dO(t)/dV(t), all timesteps at once
+    # dV(t+1)/dV(t) and dV(t+1)/dO(t) (without the lateral part), all timesteps at once.
+    if p.reset == "hard":
+        dv_dv = (1.0 - spikes) * beta
+        dv_ds = volts * (-beta)
+    else:
+        dv_dv, dv_ds = None, None
+    grad_ff = torch.empty_like(volts)
+    grad_v = torch.empty_like(volts) if has_lateral else None  # dL/dV(t), kept for dL/dW_N
+    dv_next = None  # dL/dV(t+1)
+    for t in range(T - 1, -1, -1):
+        if dv_next is None:
+            dv = grad_spikes[t] * surr[t]
+            grad_ff[t].copy_(dv)
         else:
-            dv_dv, dv_ds = None, None
-        grad_ff = torch.empty_like(volts)
-        grad_v = torch.empty_like(volts) if ctx.has_lateral else None  # dL/dV(t), kept for dL/dW_N
-        dv_next = None  # dL/dV(t+1)
-        for t in range(T - 1, -1, -1):
-            if dv_next is None:
-                dv = grad_spikes[t] * surr[t]
-                grad_ff[t].copy_(dv)
+            # O(t) enters V(t+1) through the reset and the lateral term; V(t) through the decay.
+            if dv_ds is not None:
+                ds = torch.addcmul(grad_spikes[t], dv_next, dv_ds[t])
             else:
-                # O(t) enters V(t+1) through the reset and the lateral term; V(t) through the decay.
-                if dv_ds is not None:
-                    ds = torch.addcmul(grad_spikes[t], dv_next, dv_ds[t])
-                else:
-                    ds = torch.add(grad_spikes[t], dv_next, alpha=-beta * vth)
-                if ctx.has_lateral:
-                    ds.addmm_(dv_next, lateral)
-                dv = ds.mul_(surr[t])
-                if dv_dv is not None:
-                    dv.addcmul_(dv_next, dv_dv[t])
-                else:
-                    dv.add_(dv_next, alpha=beta)
-                torch.add(dv, grad_ff[t + 1], alpha=a, out=grad_ff[t])  # dL/dI(t) = dL/dV(t) + a dL/dI(t+1)
-            if grad_v is not None:
-                grad_v[t].copy_(dv)
-            dv_next = dv
-        grad_lat = None
-        if ctx.has_lateral:  # dL/dW_N = sum_t dL/dV(t+1)^T O(t), one matrix product over all timesteps
-            N = volts.shape[2]
-            grad_lat = grad_v[1:].reshape(-1, N).t() @ spikes[:-1].reshape(-1, N)
-        return grad_ff, grad_lat, None
+                ds = torch.add(grad_spikes[t], dv_next, alpha=-beta * vth)
+            if has_lateral:
+                ds.addmm_(dv_next, lateral)
+            dv = ds.mul_(surr[t])
+            if dv_dv is not None:
+                dv.addcmul_(dv_next, dv_dv[t])
+            else:
+                dv.add_(dv_next, alpha=beta)
+            torch.add(dv, grad_ff[t + 1], alpha=a, out=grad_ff[t])  # dL/dI(t) = dL/dV(t) + a dL/dI(t+1)
+        if grad_v is not None:
+            grad_v[t].copy_(dv)
+        dv_next = dv
+    grad_lat = None
+    if has_lateral:  # dL/dW_N = sum_t dL/dV(t+1)^T O(t), one matrix product over all timesteps
+        N = volts.shape[2]
+        grad_lat = grad_v[1:].reshape(-1, N).t() @ spikes[:-1].reshape(-1, N)
+    return grad_ff, grad_lat
 
 
 class SpikingLayer(nn.Module):

@@ -12,20 +12,29 @@ import torch
 import torch.nn.functional as F
 
 from .actor import SpikingActor
-from .surrogate import SpikeFunction
+from .surrogate import SpikeFunction, ThresholdST
 
 
 def reference_policy(actor: SpikingActor, obs_normed: torch.Tensor, record: bool = False):
     cfg = actor.config
     a, beta, vth, win = cfg.current_decay, cfg.voltage_decay, cfg.threshold, cfg.surrogate_window
-    enc = actor.encoder(obs_normed)  # (T, B, in_pop), shared encoder code
     B = obs_normed.shape[0]
+    stim = actor.encoder.stimulation(obs_normed)  # the receptive fields are shared code, the coding is not
+    theta = actor.encoder.threshold
+    enc_u = torch.zeros_like(stim)
     states = [[torch.zeros(B, layer.ff.out_features, dtype=obs_normed.dtype) for _ in range(3)]
               for layer in actor.layers]  # current, volt, spike per layer
     counts = 0
     trace = [[] for _ in actor.layers]
     for t in range(cfg.timesteps):
-        x = enc[t]
+        if cfg.coding == "pop":
+            x = stim
+        elif cfg.coding == "pop-det":  # PopSAN's deterministic encoder, one step at a time
+            enc_u = enc_u + stim
+            x = ThresholdST.apply(enc_u, theta)
+            enc_u = enc_u - x * theta
+        else:
+            raise ValueError(f"the reference implements the pop and pop-det codings, not {cfg.coding!r}")
         for i, layer in enumerate(actor.layers):
             c, v, s = states[i]
             c = c * a + F.linear(x, layer.ff.weight, layer.ff.bias)

@@ -73,9 +73,11 @@ class TD3Agent(nn.Module):
         # Delayed policy update and soft (Polyak) target updates.
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:
+            self.critic.requires_grad_(False)  # Q1 is only the loss here: skip gradients for its weights
             actor_loss = -self.critic(obs, self.actor.policy(obs), only_first=True).mean()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
+            self.critic.requires_grad_(True)
             self.actor_opt.step()
             with torch.no_grad():
                 for net, target_net in ((self.actor, self.actor_target), (self.critic, self.critic_target)):

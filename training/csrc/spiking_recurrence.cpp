@@ -1,0 +1,222 @@
+// The spiking recurrence of training/neurons.py, forward and closed-form backward, as native loops.
+//
+// The equations are those of training/neurons.py's docstring (the Python implementation there is the
+// specification and the fallback; tests compare the two). On this kind of machine the recurrence is
+// bound by memory traffic, not arithmetic, so the loops are written to touch memory as little as
+// possible:
+// - without lateral weights every neuron is independent over time: a block of neurons is carried
+//   through all T timesteps in registers and local arrays, and memory sees only the feedforward input
+//   read once and V, O written once;
+// - with lateral weights the timesteps couple all neurons through W_N O(t-1) (a matrix product,
+//   at::mm_out, the same BLAS as torch), so the loop runs step by step, one vectorised pass each.
+// The loops are branch-free (a comparison converted to 0/1), and pointers are restrict-qualified so
+// that the compiler vectorises them.
+//
+// Built with -ffp-contract=off so that every product and sum is rounded separately, as torch's own
+// elementwise kernels round them: the forward gives the Python path's bits; the backward agrees with it
+// to rounding (torch's addcmul may fuse its multiply-add).
+
+#include <torch/extension.h>
+#include <ATen/Parallel.h>
+
+#include <algorithm>
+#include <vector>
+
+namespace {
+
+constexpr int64_t kBlock = 256;   // neurons carried through time together (fits L1 with its state)
+constexpr int64_t kGrain = 8192;  // elements per parallel chunk: below it one thread is faster
+
+// Forward, no lateral term: neurons [lo, hi) of n = B*N through all T timesteps.
+template <typename S, bool HARD>
+void forward_independent(const S* __restrict ff, S* __restrict volts, S* __restrict spikes, int64_t T,
+                         int64_t n, int64_t lo, int64_t hi, S a, S beta, S vth) {
+  alignas(64) S c[kBlock], v[kBlock], s[kBlock];
+  for (int64_t b0 = lo; b0 < hi; b0 += kBlock) {
+    const int w = static_cast<int>(std::min(kBlock, hi - b0));
+    {  // t = 1: V(0) = O(0) = I(0) = 0, so V(1) = I(1)
+      const S* __restrict f = ff + b0;
+      S* __restrict vo = volts + b0;
+      S* __restrict so = spikes + b0;
+      for (int i = 0; i < w; ++i) {
+        const S x = f[i], si = static_cast<S>(x > vth);
+        c[i] = x, v[i] = x, s[i] = si, vo[i] = x, so[i] = si;
+      }
+    }
+    for (int64_t t = 1; t < T; ++t) {
+      const S* __restrict f = ff + t * n + b0;
+      S* __restrict vo = volts + t * n + b0;
+      S* __restrict so = spikes + t * n + b0;
+      for (int i = 0; i < w; ++i) {
+        const S ci = c[i] * a + f[i];                                     // I(t) = a I(t-1) + W x(t) + b
+        const S vi = (HARD ? (v[i] * beta) * (S(1) - s[i]) : (v[i] - s[i] * vth) * beta) + ci;
+        const S si = static_cast<S>(vi > vth);                               // O(t) = [V(t) > Vth]
+        c[i] = ci, v[i] = vi, s[i] = si, vo[i] = vi, so[i] = si;
+      }
+    }
+  }
+}
+
+// Forward, one timestep t >= 1 with the lateral input lat = W_N O(t-1), elements [lo, hi).
+template <typename S, bool HARD>
+void forward_step(const S* __restrict f, S* __restrict c, const S* __restrict v_prev,
+                  const S* __restrict s_prev, const S* __restrict lat, S* __restrict v, S* __restrict s,
+                  int64_t lo, int64_t hi, S a, S beta, S vth) {
+  for (int64_t i = lo; i < hi; ++i) {
+    const S ci = c[i] * a + f[i];
+    const S vi = (HARD ? (v_prev[i] * beta) * (S(1) - s_prev[i]) : (v_prev[i] - s_prev[i] * vth) * beta)
+                 + ci + lat[i];                                          // + W_N O(t-1)
+    c[i] = ci, v[i] = vi, s[i] = static_cast<S>(vi > vth);
+  }
+}
+
+// Backward, one timestep t < T-1 (dv_next = dL/dV(t+1), gf_next = dL/dI(t+1), lat_back =
+// (dL/dV(t+1)) W_N), elements [lo, hi). Writes dL/dV(t) to dv and dL/dI(t) to gf.
+template <typename S, bool HARD>
+void backward_step(const S* __restrict g, const S* __restrict v, const S* __restrict s,
+                   const S* __restrict dv_next, const S* __restrict gf_next, const S* __restrict lat_back,
+                   S* __restrict dv, S* __restrict gf, int64_t lo, int64_t hi, S a, S beta, S vth, S win) {
+  for (int64_t i = lo; i < hi; ++i) {
+    // O(t) enters V(t+1) through the reset and the lateral term; V(t) through the decay.
+    const S dn = dv_next[i], vi = v[i];
+    const S ds = (HARD ? g[i] + dn * (vi * -beta) : g[i] + dn * (-beta * vth)) + lat_back[i];
+    const S surr = static_cast<S>(std::abs(vi - vth) < win);             // dO/dV, the rectangle
+    const S d = HARD ? ds * surr + dn * ((S(1) - s[i]) * beta) : ds * surr + dn * beta;
+    dv[i] = d;
+    gf[i] = d + gf_next[i] * a;                                      // dL/dI(t) = dL/dV(t) + a dL/dI(t+1)
+  }
+}
+
+// Backward, no lateral term: neurons [lo, hi) through all T timesteps, newest first.
+template <typename S, bool HARD>
+void backward_independent(const S* __restrict gs, const S* __restrict volts, const S* __restrict spikes,
+                          S* __restrict grad_ff, int64_t T, int64_t n, int64_t lo, int64_t hi, S a, S beta,
+                          S vth, S win) {
+  alignas(64) S dv[kBlock], gfb[kBlock];
+  for (int64_t b0 = lo; b0 < hi; b0 += kBlock) {
+    const int w = static_cast<int>(std::min(kBlock, hi - b0));
+    {  // t = T-1: O(T-1) feeds nothing later
+      const int64_t o = (T - 1) * n + b0;
+      const S* __restrict g = gs + o;
+      const S* __restrict v = volts + o;
+      S* __restrict gf = grad_ff + o;
+      for (int i = 0; i < w; ++i) {
+        const S d = g[i] * static_cast<S>(std::abs(v[i] - vth) < win);
+        dv[i] = d, gfb[i] = d, gf[i] = d;
+      }
+    }
+    for (int64_t t = T - 2; t >= 0; --t) {
+      const S* __restrict g = gs + t * n + b0;
+      const S* __restrict v = volts + t * n + b0;
+      const S* __restrict s = spikes + t * n + b0;
+      S* __restrict gf = grad_ff + t * n + b0;
+      for (int i = 0; i < w; ++i) {
+        const S dn = dv[i], vi = v[i];
+        const S ds = HARD ? g[i] + dn * (vi * -beta) : g[i] + dn * (-beta * vth);
+        const S surr = static_cast<S>(std::abs(vi - vth) < win);
+        const S d = HARD ? ds * surr + dn * ((S(1) - s[i]) * beta) : ds * surr + dn * beta;
+        const S gi = d + gfb[i] * a;
+        dv[i] = d, gfb[i] = gi, gf[i] = gi;
+      }
+    }
+  }
+}
+
+template <typename S>
+void check_operand(const at::Tensor& x, const char* what) {
+  TORCH_CHECK(x.dim() == 3 && x.is_contiguous() && x.scalar_type() == c10::CppTypeToScalarType<S>::value,
+              what, " must be a contiguous (T, B, N) tensor");
+}
+
+}  // namespace
+
+// feedforward (T, B, N) -> {spikes, volts}, both (T, B, N).
+std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional<at::Tensor> lateral,
+                                           double a, double beta, double vth, bool hard) {
+  TORCH_CHECK(feedforward.dim() == 3, "feedforward must be (T, B, N)");
+  auto ff = feedforward.contiguous();
+  const int64_t T = ff.size(0), B = ff.size(1), N = ff.size(2), n = B * N;
+  auto spikes = at::empty_like(ff), volts = at::empty_like(ff);
+  const bool has_lat = lateral.has_value() && lateral->defined();
+  AT_DISPATCH_FLOATING_TYPES(ff.scalar_type(), "recurrence_forward", [&] {
+    using S = scalar_t;
+    const S sa = a, sb = beta, sv = vth;
+    S* F = ff.data_ptr<S>();
+    S* V = volts.data_ptr<S>();
+    S* O = spikes.data_ptr<S>();
+    if (!has_lat) {
+      at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
+        (hard ? forward_independent<S, true> : forward_independent<S, false>)(F, V, O, T, n, lo, hi, sa, sb, sv);
+      });
+      return;
+    }
+    auto current = ff[0].clone();
+    auto lat_t = lateral->t();
+    auto lat_in = at::empty({B, N}, ff.options());
+    volts[0].copy_(current);  // V(0) = O(0) = 0, so V(1) = I(1)
+    spikes[0].copy_(at::gt(volts[0], vth));
+    S* C = current.data_ptr<S>();
+    S* L = lat_in.data_ptr<S>();
+    for (int64_t t = 1; t < T; ++t) {
+      at::mm_out(lat_in, spikes[t - 1], lat_t);
+      at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
+        (hard ? forward_step<S, true> : forward_step<S, false>)(F + t * n, C, V + (t - 1) * n, O + (t - 1) * n, L,
+                                                                V + t * n, O + t * n, lo, hi, sa, sb, sv);
+      });
+    }
+  });
+  return {spikes, volts};
+}
+
+// dL/dO (T, B, N) -> {dL/d feedforward (T, B, N), dL/dW_N (N, N) or undefined}.
+std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor spikes, at::Tensor volts,
+                                            c10::optional<at::Tensor> lateral, double a, double beta,
+                                            double vth, double window, bool hard) {
+  auto gs = grad_spikes.contiguous();
+  const int64_t T = volts.size(0), B = volts.size(1), N = volts.size(2), n = B * N;
+  const bool has_lat = lateral.has_value() && lateral->defined();
+  auto grad_ff = at::empty_like(volts);
+  at::Tensor grad_lat;
+  AT_DISPATCH_FLOATING_TYPES(volts.scalar_type(), "recurrence_backward", [&] {
+    using S = scalar_t;
+    check_operand<S>(gs, "grad_spikes");
+    check_operand<S>(spikes, "spikes");
+    check_operand<S>(volts, "volts");
+    const S sa = a, sb = beta, sv = vth, sw = window;
+    const S* G = gs.data_ptr<S>();
+    const S* V = volts.data_ptr<S>();
+    const S* O = spikes.data_ptr<S>();
+    S* GF = grad_ff.data_ptr<S>();
+    if (!has_lat) {
+      at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
+        (hard ? backward_independent<S, true> : backward_independent<S, false>)(G, V, O, GF, T, n, lo, hi, sa, sb,
+                                                                                sv, sw);
+      });
+      return;
+    }
+    auto grad_v = at::empty_like(volts);  // dL/dV(t), kept for dL/dW_N
+    auto lat_back = at::empty({B, N}, volts.options());
+    S* DV = grad_v.data_ptr<S>();
+    const S* LB = lat_back.data_ptr<S>();
+    for (int64_t i = 0; i < n; ++i) {  // t = T-1: O(T-1) feeds nothing later
+      DV[(T - 1) * n + i] = G[(T - 1) * n + i] * static_cast<S>(std::abs(V[(T - 1) * n + i] - sv) < sw);
+      GF[(T - 1) * n + i] = DV[(T - 1) * n + i];
+    }
+    for (int64_t t = T - 2; t >= 0; --t) {
+      at::mm_out(lat_back, grad_v[t + 1], *lateral);  // dL/dO(t) through W_N O(t)
+      at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
+        (hard ? backward_step<S, true> : backward_step<S, false>)(G + t * n, V + t * n, O + t * n, DV + (t + 1) * n,
+                                                                  GF + (t + 1) * n, LB, DV + t * n, GF + t * n, lo,
+                                                                  hi, sa, sb, sv, sw);
+      });
+    }
+    // dL/dW_N = sum_t dL/dV(t+1)^T O(t), one product over all timesteps
+    grad_lat = grad_v.slice(0, 1).reshape({-1, N}).t().mm(spikes.slice(0, 0, T - 1).reshape({-1, N}));
+  });
+  return {grad_ff, grad_lat};
+}
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("forward", &recurrence_forward, "spiking recurrence, forward");
+  m.def("backward", &recurrence_backward, "spiking recurrence, closed-form backward");
+}
