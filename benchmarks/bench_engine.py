@@ -3,7 +3,11 @@
     python benchmarks/bench_engine.py [--repeats 7] [--actions 300] [--threads 1] [--json]
 
 Both map one Hopper-sized observation (11 -> 3, hidden 256-256, T 5) to one action, as in the
-closed loop. Reported: the median over repeats of the mean time per action, and the ratio.
+closed loop. The float torch actor runs twice: as training uses it (the native spiking recurrence,
+training/csrc/) and in plain PyTorch operations (the recurrence's Python loops, as on a machine
+without a C++ compiler). The engine runs its layers as one wavefront (runtime/wavefront.py) and,
+for comparison, layer by layer. Reported: the median over repeats of the mean time per action, and
+the ratios.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from exporters.netlist_export import build_netlist
 from lisan_deploy.config import preset_config
 from runtime.engine import Engine
 from training.actor import build_actor
+from training import neurons
 from training.evaluate import torch_policy
 
 
@@ -52,16 +57,33 @@ def main() -> None:
         torch.manual_seed(0)
         actor = build_actor(preset_config(preset, obs_dim=11, act_dim=3)).eval()
         engine = Engine(build_netlist(spec_from_actor(actor), 8, {"preset": preset, "env_id": "Hopper-v5"}))
-        t_torch = time_per_call(torch_policy(actor), obs, args.repeats)
-        t_engine = time_per_call(engine.act, obs, args.repeats)
-        rows.append({"preset": preset, "torch_ms": t_torch * 1e3, "engine_ms": t_engine * 1e3,
-                     "speedup": t_torch / t_engine})
+        policy = torch_policy(actor)
+        by_layer = Engine(engine.netlist)
+        by_layer.wavefront = None
+        native = neurons.native_recurrence
+        t = {}
+        for _ in range(2):  # interleaved, so that a slow phase of the machine hits every variant
+            t.setdefault("torch_native", []).append(time_per_call(policy, obs, args.repeats))
+            neurons.native_recurrence = lambda: None
+            try:
+                t.setdefault("torch_python", []).append(time_per_call(policy, obs, args.repeats))
+            finally:
+                neurons.native_recurrence = native
+            t.setdefault("engine", []).append(time_per_call(engine.act, obs, args.repeats))
+            t.setdefault("engine_by_layer", []).append(time_per_call(by_layer.act, obs, args.repeats))
+        ms = {k: min(v) * 1e3 for k, v in t.items()}
+        rows.append({"preset": preset, "native_recurrence": native() is not None, **{f"{k}_ms": v for k, v in ms.items()},
+                     "speedup_vs_torch_native": ms["torch_native"] / ms["engine"],
+                     "speedup_vs_torch_python": ms["torch_python"] / ms["engine"]})
     if args.json:
         print(json.dumps(rows, indent=2))
         return
-    print(f"{'preset':<10}{'float torch ms/action':>24}{'int engine ms/action':>24}{'speedup':>10}")
+    print("ms per action at batch 1 (median of repeats; best of two interleaved rounds)")
+    print(f"{'preset':<8}{'torch native':>14}{'torch python':>14}{'engine':>9}{'by layer':>10}"
+          f"{'x torch native':>16}{'x torch python':>16}")
     for r in rows:
-        print(f"{r['preset']:<10}{r['torch_ms']:>24.3f}{r['engine_ms']:>24.3f}{r['speedup']:>9.1f}x")
+        print(f"{r['preset']:<8}{r['torch_native_ms']:>14.3f}{r['torch_python_ms']:>14.3f}{r['engine_ms']:>9.3f}"
+              f"{r['engine_by_layer_ms']:>10.3f}{r['speedup_vs_torch_native']:>15.1f}x{r['speedup_vs_torch_python']:>15.1f}x")
 
 
 if __name__ == "__main__":

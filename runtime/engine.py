@@ -6,7 +6,9 @@
     n = sum_t o_L(t)                      int32 (B, act_dim * pop)
     y, action, p = decoder.run(n)         int32, float32 and int32 (B, act_dim)
 
-Each stage's equations are in its docstring in lisan_deploy/fixedpoint/.
+Each stage's equations are in its docstring in lisan_deploy/fixedpoint/. Without `record`, the
+spiking layers run together as one wavefront (runtime/wavefront.py: the same integers, a third of the
+numpy calls); with `record`, layer by layer, keeping every current and voltage.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import numpy as np
 
 from lisan_deploy.errors import LisanError
 from lisan_deploy.netlist import Netlist, load_netlist
+
+from .wavefront import Wavefront, wavefront_supported
 
 
 @dataclass
@@ -35,6 +39,11 @@ class EngineResult:
 class Engine:
     def __init__(self, netlist: Netlist | str):
         self.netlist = load_netlist(netlist) if not isinstance(netlist, Netlist) else netlist
+        n = self.netlist
+        self.wavefront = None
+        if wavefront_supported(n.layers):
+            first_input_max = int(n.encoder.table.max()) if n.encoder.coding == "pop" else 1
+            self.wavefront = Wavefront(n.layers, n.timesteps, first_input_max)
 
     @property
     def obs_dim(self) -> int:
@@ -60,14 +69,18 @@ class Engine:
         q = n.observation.run(self.check_observation(obs))
         x = e = n.encoder.run(q)
         spikes, volts, currents = [], [], []
-        for layer in n.layers:
-            if record:
-                x, v, c = layer.run(x, record=True)
-                volts.append(v)
-                currents.append(c)
-            else:
-                x = layer.run(x)
-            spikes.append(x)
+        if self.wavefront is not None and not record:
+            spikes = self.wavefront.run(e)
+            x = spikes[-1]
+        else:
+            for layer in n.layers:
+                if record:
+                    x, v, c = layer.run(x, record=True)
+                    volts.append(v)
+                    currents.append(c)
+                else:
+                    x = layer.run(x)
+                spikes.append(x)
         counts = x.sum(0, dtype=np.int32)
         y, action, p = n.decoder.run(counts)
         return EngineResult(action, y, q, p, counts, e, spikes, volts, currents)

@@ -124,6 +124,18 @@ def assert_bit_exact(netlist: Netlist, obs: np.ndarray, model: onnx.ModelProto |
                 pytest.fail(f"{level}: output {name} differs at {len(bad)} places, first {bad[0].tolist()}: "
                             f"onnx {got[name][tuple(bad[0])]} engine {want[name][tuple(bad[0])]}")
         assert got["action"].dtype == np.float32 and got["action_int"].dtype == np.int32
+    # Without `record` the engine runs its layers as one wavefront (runtime/wavefront.py): the same integers.
+    engine = Engine(netlist)
+    assert engine.wavefront is not None
+    fast = engine.run(obs)
+    for i, spikes in enumerate(fast.spikes):
+        assert spikes.dtype == np.float32 and np.array_equal(spikes, want[f"spikes_{i}"]), f"wavefront layer {i}"
+    for name in ("action", "action_int", "counts", "pre_activation"):
+        assert np.array_equal(getattr(fast, name), want[name]), f"wavefront {name}"
+    for row in range(0, obs.shape[0], max(1, obs.shape[0] // 40)):  # batch of one, as in the closed loop
+        one = engine.run(obs[row])
+        assert np.array_equal(one.action_int[0], want["action_int"][row])
+        assert all(np.array_equal(s[:, 0], want[f"spikes_{i}"][:, row]) for i, s in enumerate(one.spikes))
     return want
 
 

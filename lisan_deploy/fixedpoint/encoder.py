@@ -18,12 +18,15 @@ THETA = round(theta 2^E) (theta = 0.999 in PopSAN). The bound analysis proves d 
 `run` computes pop-det in closed form: by induction on t, the number of spikes up to t is
 n(t) = #{k >= 1 : k THETA < t A} = max(0, ceil(t A / THETA) - 1), provided a neuron can fire at most
 once per step, which holds while T (A - THETA) < THETA (checked on construction: A <= 2^E).
-Then e(t) = n(t) - n(t-1): the same spikes as the recurrence, in a few array operations.
+Then e(t) = n(t) - n(t-1): the same spikes as the recurrence, in a few array operations. Since the
+spike train of a field depends on its table index j alone, `run` reads it from a (T, L) table of
+these trains, built once from the closed form: one lookup per inference instead of the arithmetic.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -60,19 +63,32 @@ class GaussianEncoder:
     def size(self) -> int:
         return self.centers.size
 
-    def stimulation(self, q: np.ndarray) -> np.ndarray:
-        """(B, obs_dim) int32 -> A, (B, obs_dim * pop) int32."""
+    def table_index(self, q: np.ndarray) -> np.ndarray:
+        """(B, obs_dim) int32 -> j, (B, obs_dim * pop) int32."""
         d = np.abs(q[:, :, None] - self.centers[None])
         j = (d * self.inv_width + (1 << (self.index_shift - 1))) >> self.index_shift
         np.minimum(j, self.table.size - 1, out=j)
-        return self.table[j].reshape(q.shape[0], -1)
+        return j.reshape(q.shape[0], -1)
 
-    def run(self, q: np.ndarray) -> np.ndarray:
-        """(B, obs_dim) int32 -> encoder output e, (T, B, obs_dim * pop) int32 (spikes 0/1, or A for `pop`)."""
-        a = self.stimulation(q)
-        if self.coding == "pop":
-            return np.broadcast_to(a, (self.timesteps, *a.shape))
+    def stimulation(self, q: np.ndarray) -> np.ndarray:
+        """(B, obs_dim) int32 -> A, (B, obs_dim * pop) int32."""
+        return self.table[self.table_index(q)]
+
+    def spike_trains(self, a: np.ndarray) -> np.ndarray:
+        """pop-det in closed form: A (B, M) int32 -> e (T, B, M) int32 spikes."""
         t = np.arange(1, self.timesteps + 1, dtype=np.int32).reshape(-1, 1, 1)
         n = (t * a + (self.threshold - 1)) // self.threshold - 1   # ceil(t A / THETA) - 1
         np.maximum(n, 0, out=n)
         return np.diff(n, axis=0, prepend=0).astype(np.int32)
+
+    @cached_property
+    def _train_table(self) -> np.ndarray:
+        """(T, L) int32: column j is the spike train of a field whose table index is j."""
+        return np.ascontiguousarray(self.spike_trains(self.table[None, :])[:, 0, :])
+
+    def run(self, q: np.ndarray) -> np.ndarray:
+        """(B, obs_dim) int32 -> encoder output e, (T, B, obs_dim * pop) int32 (spikes 0/1, or A for `pop`)."""
+        if self.coding == "pop":
+            a = self.stimulation(q)
+            return np.broadcast_to(a, (self.timesteps, *a.shape))
+        return self._train_table[:, self.table_index(q)]
