@@ -34,11 +34,13 @@ def native_recurrence():
         try:
             from torch.utils import cpp_extension
 
-            build_dir = None
-            if not os.environ.get("TORCH_EXTENSIONS_DIR"):
-                build_dir = Path(cpp_extension._get_build_directory("lisan_spiking_recurrence", False))
-            fresh = build_dir is None or not any(build_dir.glob("*.so"))
-            if fresh:
+            # ninja may be installed into this interpreter's environment without being on PATH
+            bindir = str(Path(sys.executable).parent)
+            if bindir not in os.environ.get("PATH", "").split(os.pathsep):
+                os.environ["PATH"] = bindir + os.pathsep + os.environ.get("PATH", "")
+
+            root = os.environ.get("TORCH_EXTENSIONS_DIR") or cpp_extension.get_default_build_root()
+            if not any(Path(root).glob("**/lisan_spiking_recurrence*.so")):
                 print("lisan-deploy: building the native spiking kernel (once per machine, about a minute)",
                       file=sys.stderr, flush=True)
             _module = cpp_extension.load(
