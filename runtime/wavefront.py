@@ -30,6 +30,8 @@ as the per-layer path and the integer ONNX model; tests/test_onnx_export.py comp
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from lisan_deploy.fixedpoint.arith import DECAY_ONE, saturate
@@ -75,8 +77,9 @@ class Wavefront:
                 self.bias[s] = layer.bias
                 w = layer.weights.T.astype(np.float64) * (1 << layer.weight_shift)
                 self.weights.append(np.ascontiguousarray(w, dtype=self.dtype))
-            if layer.lateral_topology != "none":
-                self.spike_matrices.append(layer.spike_matrix.astype(self.dtype, copy=False))
+            if layer.lateral_topology != "none":  # (None when every lateral weight and R is zero)
+                m = layer.spike_matrix
+                self.spike_matrices.append(None if m is None else m.astype(self.dtype, copy=False))
             else:  # a diagonal spike matrix (the soft reset alone) is cheaper elementwise
                 self.spike_matrices.append(None)
                 if layer.reset == "soft":
@@ -90,19 +93,23 @@ class Wavefront:
     def _plan(self, batch: int) -> "_Plan":
         plan = self._plans.get(batch)
         if plan is None:
+            if len(self._plans) >= 8:  # a few batch sizes recur (1 in the loop, one for verification)
+                self._plans.clear()
             plan = self._plans[batch] = _Plan(self, batch)
         return plan
 
     def run(self, x: np.ndarray) -> list[np.ndarray]:
-        """Layer 0's input (T, B, M0) -> spikes of every layer, each (T, B, N_l) float32 0/1."""
+        """Layer 0's input (T, B, M0) -> spikes of every layer, each (T, B, N_l) float32 0/1.
+
+        The returned arrays are fresh; the working buffers are reused by the next call, so one
+        Wavefront must not run in several threads at once."""
         plan = self._plan(x.shape[1])
         ff0 = self.layers[0].feedforward(x)
         plan.spikes.fill(0)  # S[-1] = 0, and a layer's o(t-1) before its first step
         plan.state.fill(0)
         if plan.keep is not None:
             plan.keep.fill(1)
-        steps = plan.steps
-        for g, (ff0_dst, matmuls, st, decay, c, v, ff, bias, keep, laterals, reset, theta, out, keep_out) in steps:
+        for g, (ff0_dst, matmuls, st, decay, c, v, ff, bias, keep, laterals, reset, theta, out) in enumerate(plan.steps):
             if ff0_dst is not None:
                 ff0_dst[...] = ff0[g]
             for src, w, dst in matmuls:
@@ -126,16 +133,33 @@ class Wavefront:
             if self.clip_v:
                 saturate(v)
             np.greater(v, theta, out=out)
-            if keep_out is not None:
-                np.less_equal(v, theta, out=keep_out)
+            if keep is not None:  # the hard reset of the next step: 1 - o(t)
+                np.less_equal(v, theta, out=keep)
         spikes = plan.spikes.astype(np.float32)  # a copy: the plan's buffers are reused by the next call
         off, T = self.offsets, self.timesteps
         return [spikes[1 + i: 1 + i + T, :, off[i]: off[i + 1]] for i in range(len(self.layers))]
 
 
+class _Step(NamedTuple):
+    """The views one global step works on (slicing costs as much as a small ufunc call here)."""
+
+    ff0_dst: np.ndarray | None   # where layer 0's feedforward goes, if layer 0 is active
+    matmuls: list                # (spikes of layer l-1, W_l^T 2^K, feedforward slot of layer l)
+    state: np.ndarray            # (2, B, active) c and v of the active layers
+    decay: np.ndarray            # (2, 1, active) D_a / 4096, D_b / 4096
+    current: np.ndarray          # state[0]
+    voltage: np.ndarray          # state[1]
+    ff: np.ndarray               # feedforward of the active layers
+    bias: np.ndarray | None      # bias of active layers >= 1 (zeros in layer 0's slice)
+    keep: np.ndarray | None      # hard reset: 1 - o(t-1), rewritten as 1 - o(t)
+    laterals: list               # (o(t-1) of layer l, its spike matrix, its voltage slice)
+    reset: tuple | None          # soft reset without lateral: (o(t-1), R, scratch)
+    theta: np.ndarray            # thresholds of the active layers
+    out: np.ndarray              # where o(t) of the active layers goes
+
+
 class _Plan:
-    """Buffers for one batch size and, per global step, the views each call of the step works on
-    (slicing costs as much as a small ufunc call here, so it is done once)."""
+    """Buffers for one batch size and the views of every global step."""
 
     def __init__(self, wf: Wavefront, batch: int):
         T, L, off = wf.timesteps, len(wf.layers), wf.offsets
@@ -158,7 +182,7 @@ class _Plan:
                         for i in range(first, last + 1) if wf.spike_matrices[i] is not None]
             keep = None if self.keep is None else self.keep[:, a:b]
             reset = (prev[:, a:b], wf.decrement[a:b], scratch[:, a:b]) if wf.decrement[a:b].any() else None
-            self.steps.append((g, (
+            self.steps.append(_Step(
                 ff[:, : off[1]] if first == 0 else None, matmuls, st, wf.decay[:, :, a:b], st[0], v,
-                ff[:, a:b], wf.bias[a:b] if last >= 1 else None,  # (zeros in layer 0's slice)
-                keep, laterals, reset, wf.theta[a:b], self.spikes[g + 1][:, a:b], keep)))
+                ff[:, a:b], wf.bias[a:b] if last >= 1 else None, keep, laterals, reset, wf.theta[a:b],
+                self.spikes[g + 1][:, a:b]))

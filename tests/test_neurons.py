@@ -367,3 +367,22 @@ def test_native_recurrence_equals_python(reset, lateral, dtype):
         torch.testing.assert_close(gl_nat, gl_py, rtol=1e-10 if dtype == torch.float64 else 1e-5, atol=tol)
     else:
         assert gl_py is None and gl_nat is None
+
+
+def test_native_recurrence_refuses_bad_shapes():
+    native = native_recurrence()
+    if native is None:
+        pytest.skip("native kernel unavailable (no C++ compiler)")
+    with pytest.raises(RuntimeError, match="T >= 1"):
+        native.forward(torch.zeros(0, 4, 8), None, A, BETA, VTH, True)
+    v = torch.zeros(2, 4, 8)
+    with pytest.raises(RuntimeError, match="one shape"):
+        native.backward(torch.zeros(2, 4, 7), v, v, None, A, BETA, VTH, WIN, True)
+
+
+def test_half_precision_runs_the_python_loops():
+    """The native kernel takes float32/float64; other dtypes go to the Python implementation."""
+    ff = (torch.randn(5, 3, 8, generator=torch.Generator().manual_seed(1)) + 0.3).to(torch.bfloat16)
+    spikes = SpikingRecurrence.apply(ff, None, NeuronParams(A, BETA, VTH, WIN, "soft"))
+    want, _ = run_dynamics_python(ff, None, NeuronParams(A, BETA, VTH, WIN, "soft"))
+    assert spikes.dtype == torch.bfloat16 and torch.equal(spikes, want)

@@ -56,13 +56,18 @@ def lateral_mask(n: int, topology: str, k: int = 8) -> torch.Tensor:
     raise ValueError(f"unknown lateral topology {topology!r}")
 
 
+def _native_can_run(x: torch.Tensor) -> bool:
+    """The native kernel takes float32/float64 CPU tensors; anything else runs the Python loops."""
+    return x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64) and x.shape[0] >= 1
+
+
 def run_dynamics(feedforward: torch.Tensor, lateral: torch.Tensor | None, p: NeuronParams):
     """Run the recurrence on precomputed feedforward input W x(t) + b of shape (T, B, N).
 
     Returns spikes O and voltages V, both (T, B, N). No autograd: `SpikingRecurrence` wraps it.
     Native code when available (see the module docstring), else `run_dynamics_python`.
     """
-    native = native_recurrence()
+    native = native_recurrence() if _native_can_run(feedforward) else None
     if native is not None:
         spikes, volts = native.forward(feedforward, lateral, p.current_decay, p.voltage_decay, p.threshold,
                                        p.reset == "hard")
@@ -110,7 +115,7 @@ class SpikingRecurrence(torch.autograd.Function):
     def backward(ctx, grad_spikes):
         spikes, volts, lateral = ctx.saved_tensors
         lateral = lateral if ctx.has_lateral else None
-        native = native_recurrence()
+        native = native_recurrence() if _native_can_run(volts) else None
         if native is not None:
             p = ctx.p
             grad_ff, grad_lat = native.backward(grad_spikes, spikes, volts, lateral, p.current_decay,

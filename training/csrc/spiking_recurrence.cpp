@@ -133,7 +133,8 @@ void check_operand(const at::Tensor& x, const char* what) {
 // feedforward (T, B, N) -> {spikes, volts}, both (T, B, N).
 std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional<at::Tensor> lateral,
                                            double a, double beta, double vth, bool hard) {
-  TORCH_CHECK(feedforward.dim() == 3, "feedforward must be (T, B, N)");
+  TORCH_CHECK(feedforward.dim() == 3 && feedforward.size(0) >= 1, "feedforward must be (T >= 1, B, N)");
+  TORCH_CHECK(feedforward.device().is_cpu(), "the native recurrence runs on CPU tensors");
   auto ff = feedforward.contiguous();
   const int64_t T = ff.size(0), B = ff.size(1), N = ff.size(2), n = B * N;
   auto spikes = at::empty_like(ff), volts = at::empty_like(ff);
@@ -172,6 +173,10 @@ std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional
 std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor spikes, at::Tensor volts,
                                             c10::optional<at::Tensor> lateral, double a, double beta,
                                             double vth, double window, bool hard) {
+  TORCH_CHECK(volts.dim() == 3 && volts.size(0) >= 1 && volts.device().is_cpu(),
+              "volts must be a CPU (T >= 1, B, N) tensor");
+  TORCH_CHECK(grad_spikes.sizes() == volts.sizes() && spikes.sizes() == volts.sizes(),
+              "grad_spikes, spikes and volts must have one shape");
   auto gs = grad_spikes.contiguous();
   const int64_t T = volts.size(0), B = volts.size(1), N = volts.size(2), n = B * N;
   const bool has_lat = lateral.has_value() && lateral->defined();
