@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Every figure of a shipped actor, from its checkpoint: export, 10 closed-loop episodes with an MCAP log,
+# verification against the float actor, energy (estimated and measured), fidelity at 8/6/4 bits and the
+# float actor's own sensitivity to weight noise. Outputs: benchmarks/results/<name>-*.txt
+#
+#     bash benchmarks/shipped_figures.sh examples/hopper-lisan/actor.pt lisan-hopper [WORKDIR]
+set -euo pipefail
+ckpt=$1; name=$2; work=${3:-runs/figures-$name}
+res=benchmarks/results
+mkdir -p "$work" "$res"
+cp "$ckpt" "$work/$name.pt"
+lisan-export --int8 "$work/$name.pt" --out "$work" | tee "$res/$name-export.txt"
+net="$work/$name.int8.netlist.json"
+lisan-run "$net" --episodes 10 --seed 0 --log "$work/run.mcap" --quiet | tee "$res/$name-run.txt"
+lisan-verify "$work/run.mcap" --against "$work/$name.pt" --closed-loop --plot "$work/verify.png" | tee "$res/$name-verify.txt"
+lisan-energy "$net" | tee "$res/$name-energy-estimated.txt"
+lisan-energy "$net" --log "$work/run.mcap" | tee "$res/$name-energy-measured.txt"
+python benchmarks/fidelity.py --checkpoint "$work/$name.pt" --json "$res/fidelity-$name.json" | tee "$res/fidelity-$name.txt"
+python benchmarks/sensitivity.py --checkpoint "$work/$name.pt" --returns 10 | tee "$res/sensitivity-$name.txt"
