@@ -24,6 +24,21 @@ def native_disabled() -> bool:
     return os.environ.get("LISAN_NATIVE", "1").strip().lower() in ("0", "false", "no", "off")
 
 
+STALE_LOCK_S = 600  # a build takes about a minute; a lock this old was left by a killed process
+
+
+def _remove_stale_lock(root: Path) -> None:
+    """torch waits forever on the build lock of a build that was killed: remove it when stale."""
+    import time
+
+    for lock in root.glob("*/lisan_spiking_recurrence/lock"):
+        try:
+            if time.time() - lock.stat().st_mtime > STALE_LOCK_S:
+                lock.unlink()
+        except OSError:
+            pass
+
+
 def native_recurrence():
     """The compiled module, or None (see the module docstring). Builds at most once per process."""
     global _module, _tried
@@ -40,6 +55,7 @@ def native_recurrence():
                 os.environ["PATH"] = bindir + os.pathsep + os.environ.get("PATH", "")
 
             root = os.environ.get("TORCH_EXTENSIONS_DIR") or cpp_extension.get_default_build_root()
+            _remove_stale_lock(Path(root))
             if not any(Path(root).glob("**/lisan_spiking_recurrence*.so")):
                 print("lisan-deploy: building the native spiking kernel (once per machine, about a minute)",
                       file=sys.stderr, flush=True)
