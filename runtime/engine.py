@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lisan_deploy.errors import LisanError
+from lisan_deploy.fixedpoint.bounds import spiking_layer_bounds
 from lisan_deploy.netlist import Netlist, load_netlist
 
 from .wavefront import Wavefront, wavefront_supported
@@ -42,8 +43,7 @@ class Engine:
         n = self.netlist
         self.wavefront = None
         if wavefront_supported(n.layers):
-            first_input_max = int(n.encoder.table.max()) if n.encoder.coding == "pop" else 1
-            self.wavefront = Wavefront(n.layers, n.timesteps, first_input_max)
+            self.wavefront = Wavefront(n.layers, n.timesteps, spiking_layer_bounds(n.encoder, n.layers))
 
     @property
     def obs_dim(self) -> int:

@@ -35,7 +35,6 @@ from typing import NamedTuple
 import numpy as np
 
 from lisan_deploy.fixedpoint.arith import DECAY_ONE, saturate
-from lisan_deploy.fixedpoint.bounds import layer_bounds
 from lisan_deploy.fixedpoint.lif import IntegerLIF
 
 FLOAT32_EXACT = 2 ** 24
@@ -51,14 +50,14 @@ def wavefront_supported(layers: tuple[IntegerLIF, ...]) -> bool:
 class Wavefront:
     """The layers of one netlist, prepared for `run` (weights scaled and laid out once)."""
 
-    def __init__(self, layers: tuple[IntegerLIF, ...], timesteps: int, first_input_max: int):
+    def __init__(self, layers: tuple[IntegerLIF, ...], timesteps: int, bounds: list[dict]):
+        """`bounds`: the layers' bound analysis (lisan_deploy.fixedpoint.bounds.spiking_layer_bounds)."""
         if not wavefront_supported(layers):
             raise ValueError("these layers cannot run as one wavefront (mixed resets or graded hidden inputs)")
         self.layers, self.timesteps = layers, timesteps
         sizes = [layer.size for layer in layers]
         self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int).tolist()
         n = self.offsets[-1]
-        bounds = [layer_bounds(layer, first_input_max if i == 0 else 1, timesteps) for i, layer in enumerate(layers)]
         exact32 = all(b["feedforward_max"] < FLOAT32_EXACT for b in bounds) and all(
             b["accumulator_max"] << b["weight_shift"] < FLOAT32_EXACT for b in bounds[1:])
         self.dtype = np.float32 if exact32 else np.float64

@@ -103,19 +103,26 @@ def test_perturbed_onnx_is_detected(runs, verified, capsys):
     assert text.returncode == 1 and "FAIL: spike agreement" in text.stdout and "Traceback" not in text.stderr
 
 
+def agreement_as_computed_independently(report, runs, checkpoint):
+    """The report is well formed and its per-layer agreement equals open_loop_fidelity on the logged
+    observations; returns the checkpoint's actor."""
+    netlist = load_netlist(runs.ex.netlist)
+    _, obs = logged(runs.numpy)
+    well_formed(report, len(obs), netlist)
+    actor, _ = load_actor(checkpoint)
+    expected = open_loop_fidelity(actor, Engine(netlist), obs)
+    for r, e in zip(report["layers"], expected["layers"]):
+        assert r["agreement"] == pytest.approx(e["agreement"], abs=1e-9)
+    return actor
+
+
 def test_perturbed_checkpoint_is_refused_then_compared(runs, verified, capsys):
     refused = call(capsys, "lisan-verify", [runs.numpy, "--against", verified["bad_ckpt"]])
     assert_one_line_error(refused, "lisan-verify", "is not the checkpoint", "--any-checkpoint")
     res = verified["res"]["perturbed ckpt any"]
     assert res.returncode == 0, res.stderr
     report = json.loads(res.stdout)
-    netlist = load_netlist(runs.ex.netlist)
-    _, obs = logged(runs.numpy)
-    well_formed(report, len(obs), netlist)
-    actor, _ = load_actor(verified["bad_ckpt"])
-    expected = open_loop_fidelity(actor, Engine(netlist), obs)
-    for r, e in zip(report["layers"], expected["layers"]):
-        assert r["agreement"] == pytest.approx(e["agreement"], abs=1e-9)
+    agreement_as_computed_independently(report, runs, verified["bad_ckpt"])
     assert min(r["agreement"] for r in report["layers"]) < 1.0
     assert report["layers"][0]["agreement"] < 0.99
 
@@ -139,14 +146,8 @@ def test_true_checkpoint_closed_loop_and_plot(runs, verified, capsys):
     res = verified["res"]["checkpoint"]
     assert res.returncode == 0, res.stderr
     report = json.loads(res.stdout)
-    netlist = load_netlist(runs.ex.netlist)
-    _, obs = logged(runs.numpy)
-    well_formed(report, len(obs), netlist)
+    actor = agreement_as_computed_independently(report, runs, runs.ex.ckpt)
     assert all(r["agreement"] > 0.8 for r in report["layers"])
-    actor, _ = load_actor(runs.ex.ckpt)
-    expected = open_loop_fidelity(actor, Engine(netlist), obs)
-    for r, e in zip(report["layers"], expected["layers"]):
-        assert r["agreement"] == pytest.approx(e["agreement"], abs=1e-9)
     loop = report["closed_loop"]
     assert [c["seed"] for c in loop] == [0, 1]
     assert [c["logged_return"] for c in loop] == [e["return"] for e in runs.report["episodes"]]

@@ -8,6 +8,7 @@ without lateral weights, one layer, T = 1, saturation, and batch sizes that alte
 import numpy as np
 import pytest
 
+from lisan_deploy.fixedpoint.bounds import layer_bounds
 from lisan_deploy.fixedpoint.lif import IntegerLIF, lateral_mask
 from runtime.wavefront import Wavefront, wavefront_supported
 
@@ -52,7 +53,7 @@ def test_wavefront_equals_per_layer(case, timesteps):
     layers = tuple(make_layer(rng, f"l{i}", sizes[i], sizes[i + 1], reset, topo, zero_lateral, shift if i == 0 else 0)
                    for i, topo in enumerate(topologies))
     assert wavefront_supported(layers)
-    wf = Wavefront(layers, timesteps, first_input_max=1)
+    wf = Wavefront(layers, timesteps, [layer_bounds(layer, 1, timesteps) for layer in layers])
     if case == "soft-saturating":
         assert any(layer.saturation_reachable(timesteps)[0] for layer in layers)
     fired = 0
@@ -72,4 +73,4 @@ def test_wavefront_refuses_mixed_resets():
     layers = (make_layer(rng, "a", 4, 3, "hard"), make_layer(rng, "b", 3, 2, "soft"))
     assert not wavefront_supported(layers)
     with pytest.raises(ValueError, match="cannot run as one wavefront"):
-        Wavefront(layers, 3, 1)
+        Wavefront(layers, 3, [layer_bounds(layer, 1, 3) for layer in layers])

@@ -49,6 +49,17 @@ def layer_bounds(layer, x_max: int, timesteps: int | None) -> dict:
     }
 
 
+def spiking_layer_bounds(encoder, layers) -> list[dict]:
+    """`layer_bounds` of every spiking layer over the encoder's T, each for the inputs it receives:
+    the stimulation (up to the table's maximum) for the first layer under `pop`, else spikes."""
+    x_max = int(encoder.table.max()) if encoder.coding == "pop" else 1
+    out = []
+    for layer in layers:
+        out.append(layer_bounds(layer, x_max, encoder.timesteps))
+        x_max = 1
+    return out
+
+
 def analyze(observation, encoder, layers, decoder) -> dict:
     T = encoder.timesteps
     report: dict = {"int32_max": INT32_MAX, "state_max": STATE_MAX, "stages": []}
@@ -61,10 +72,7 @@ def analyze(observation, encoder, layers, decoder) -> dict:
         "integrator_max": T * stim_max, "ok": bool(idx <= INT32_MAX and T * stim_max <= INT32_MAX),
     })
 
-    x_max = stim_max if encoder.coding == "pop" else 1
-    for layer in layers:
-        report["stages"].append(layer_bounds(layer, x_max, T))
-        x_max = 1
+    report["stages"].extend(spiking_layer_bounds(encoder, layers))
 
     p_max = int((np.abs(decoder.weights.astype(np.int64)).sum(1) * T + np.abs(decoder.bias)).max())
     index = p_max * int(decoder.index_mult.max()) + (1 << (decoder.index_shift - 1))
