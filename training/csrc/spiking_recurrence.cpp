@@ -9,8 +9,8 @@
 //   read once and V, O written once;
 // - with lateral weights the timesteps couple all neurons through W_N O(t-1) (a matrix product,
 //   at::mm_out, the same BLAS as torch), so the loop runs step by step, one vectorised pass each.
-// The loops are branch-free (a comparison converted to 0/1), and pointers are restrict-qualified so
-// that the compiler vectorises them.
+// The loops are branch-free (a comparison selects 0 or 1), index with int64_t and use restrict-qualified
+// pointers, so that the compiler vectorises them (check with -fopt-info-vec).
 //
 // Built with -ffp-contract=off so that every product and sum is rounded separately, as torch's own
 // elementwise kernels round them: the forward gives the Python path's bits; the backward agrees with it
@@ -27,33 +27,45 @@ namespace {
 constexpr int64_t kBlock = 256;   // neurons carried through time together (fits L1 with its state)
 constexpr int64_t kGrain = 8192;  // elements per parallel chunk: below it one thread is faster
 
-// Forward, no lateral term: neurons [lo, hi) of n = B*N through all T timesteps.
+// The spike O = [V > Vth] and the surrogate [|V - Vth| < window] as 0/1 values. Written as selects:
+// gcc vectorises a select, but not a bool-to-float conversion inside these loops.
+template <typename S>
+inline S step(S v, S vth) { return v > vth ? S(1) : S(0); }
+template <typename S>
+inline S rect(S v, S vth, S win) { return std::abs(v - vth) < win ? S(1) : S(0); }
+
+// Forward, no lateral term: neurons [lo, hi) of n = B*N through all T timesteps. The time loop writes
+// only V; O = [V > Vth] follows in a second sweep (one output stream per loop is markedly faster here
+// than two, and O(t-1) inside the loop is recomputed from V(t-1), the same comparison).
 template <typename S, bool HARD>
 void forward_independent(const S* __restrict ff, S* __restrict volts, S* __restrict spikes, int64_t T,
                          int64_t n, int64_t lo, int64_t hi, S a, S beta, S vth) {
-  alignas(64) S c[kBlock], v[kBlock], s[kBlock];
+  alignas(64) S c[kBlock], v[kBlock];
   for (int64_t b0 = lo; b0 < hi; b0 += kBlock) {
-    const int w = static_cast<int>(std::min(kBlock, hi - b0));
+    const int64_t w = std::min(kBlock, hi - b0);
     {  // t = 1: V(0) = O(0) = I(0) = 0, so V(1) = I(1)
       const S* __restrict f = ff + b0;
       S* __restrict vo = volts + b0;
-      S* __restrict so = spikes + b0;
-      for (int i = 0; i < w; ++i) {
-        const S x = f[i], si = static_cast<S>(x > vth);
-        c[i] = x, v[i] = x, s[i] = si, vo[i] = x, so[i] = si;
+      for (int64_t i = 0; i < w; ++i) {
+        const S x = f[i];
+        c[i] = x, v[i] = x, vo[i] = x;
       }
     }
     for (int64_t t = 1; t < T; ++t) {
       const S* __restrict f = ff + t * n + b0;
       S* __restrict vo = volts + t * n + b0;
-      S* __restrict so = spikes + t * n + b0;
-      for (int i = 0; i < w; ++i) {
+      for (int64_t i = 0; i < w; ++i) {
+        const S si = step(v[i], vth);                                   // O(t-1) = [V(t-1) > Vth]
         const S ci = c[i] * a + f[i];                                     // I(t) = a I(t-1) + W x(t) + b
-        const S vi = (HARD ? (v[i] * beta) * (S(1) - s[i]) : (v[i] - s[i] * vth) * beta) + ci;
-        const S si = static_cast<S>(vi > vth);                               // O(t) = [V(t) > Vth]
-        c[i] = ci, v[i] = vi, s[i] = si, vo[i] = vi, so[i] = si;
+        const S vi = (HARD ? (v[i] * beta) * (S(1) - si) : (v[i] - si * vth) * beta) + ci;
+        c[i] = ci, v[i] = vi, vo[i] = vi;
       }
     }
+  }
+  for (int64_t t = 0; t < T; ++t) {
+    const S* __restrict vo = volts + t * n;
+    S* __restrict so = spikes + t * n;
+    for (int64_t i = lo; i < hi; ++i) so[i] = step(vo[i], vth);              // O(t) = [V(t) > Vth]
   }
 }
 
@@ -66,7 +78,7 @@ void forward_step(const S* __restrict f, S* __restrict c, const S* __restrict v_
     const S ci = c[i] * a + f[i];
     const S vi = (HARD ? (v_prev[i] * beta) * (S(1) - s_prev[i]) : (v_prev[i] - s_prev[i] * vth) * beta)
                  + ci + lat[i];                                          // + W_N O(t-1)
-    c[i] = ci, v[i] = vi, s[i] = static_cast<S>(vi > vth);
+    c[i] = ci, v[i] = vi, s[i] = step(vi, vth);
   }
 }
 
@@ -80,41 +92,41 @@ void backward_step(const S* __restrict g, const S* __restrict v, const S* __rest
     // O(t) enters V(t+1) through the reset and the lateral term; V(t) through the decay.
     const S dn = dv_next[i], vi = v[i];
     const S ds = (HARD ? g[i] + dn * (vi * -beta) : g[i] + dn * (-beta * vth)) + lat_back[i];
-    const S surr = static_cast<S>(std::abs(vi - vth) < win);             // dO/dV, the rectangle
+    const S surr = rect(vi, vth, win);             // dO/dV, the rectangle
     const S d = HARD ? ds * surr + dn * ((S(1) - s[i]) * beta) : ds * surr + dn * beta;
     dv[i] = d;
     gf[i] = d + gf_next[i] * a;                                      // dL/dI(t) = dL/dV(t) + a dL/dI(t+1)
   }
 }
 
-// Backward, no lateral term: neurons [lo, hi) through all T timesteps, newest first.
+// Backward, no lateral term: neurons [lo, hi) through all T timesteps, newest first. O(t) is
+// recomputed as [V(t) > Vth] rather than read: one input stream fewer.
 template <typename S, bool HARD>
-void backward_independent(const S* __restrict gs, const S* __restrict volts, const S* __restrict spikes,
+void backward_independent(const S* __restrict gs, const S* __restrict volts,
                           S* __restrict grad_ff, int64_t T, int64_t n, int64_t lo, int64_t hi, S a, S beta,
                           S vth, S win) {
   alignas(64) S dv[kBlock], gfb[kBlock];
   for (int64_t b0 = lo; b0 < hi; b0 += kBlock) {
-    const int w = static_cast<int>(std::min(kBlock, hi - b0));
+    const int64_t w = std::min(kBlock, hi - b0);
     {  // t = T-1: O(T-1) feeds nothing later
       const int64_t o = (T - 1) * n + b0;
       const S* __restrict g = gs + o;
       const S* __restrict v = volts + o;
       S* __restrict gf = grad_ff + o;
-      for (int i = 0; i < w; ++i) {
-        const S d = g[i] * static_cast<S>(std::abs(v[i] - vth) < win);
+      for (int64_t i = 0; i < w; ++i) {
+        const S d = g[i] * rect(v[i], vth, win);
         dv[i] = d, gfb[i] = d, gf[i] = d;
       }
     }
     for (int64_t t = T - 2; t >= 0; --t) {
       const S* __restrict g = gs + t * n + b0;
       const S* __restrict v = volts + t * n + b0;
-      const S* __restrict s = spikes + t * n + b0;
-      S* __restrict gf = grad_ff + t * n + b0;
-      for (int i = 0; i < w; ++i) {
+            S* __restrict gf = grad_ff + t * n + b0;
+      for (int64_t i = 0; i < w; ++i) {
         const S dn = dv[i], vi = v[i];
         const S ds = HARD ? g[i] + dn * (vi * -beta) : g[i] + dn * (-beta * vth);
-        const S surr = static_cast<S>(std::abs(vi - vth) < win);
-        const S d = HARD ? ds * surr + dn * ((S(1) - s[i]) * beta) : ds * surr + dn * beta;
+        const S surr = rect(vi, vth, win);
+        const S d = HARD ? ds * surr + dn * ((S(1) - step(vi, vth)) * beta) : ds * surr + dn * beta;
         const S gi = d + gfb[i] * a;
         dv[i] = d, gfb[i] = gi, gf[i] = gi;
       }
@@ -194,7 +206,7 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
     S* GF = grad_ff.data_ptr<S>();
     if (!has_lat) {
       at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
-        (hard ? backward_independent<S, true> : backward_independent<S, false>)(G, V, O, GF, T, n, lo, hi, sa, sb,
+        (hard ? backward_independent<S, true> : backward_independent<S, false>)(G, V, GF, T, n, lo, hi, sa, sb,
                                                                                 sv, sw);
       });
       return;
@@ -204,7 +216,7 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
     S* DV = grad_v.data_ptr<S>();
     const S* LB = lat_back.data_ptr<S>();
     for (int64_t i = 0; i < n; ++i) {  // t = T-1: O(T-1) feeds nothing later
-      DV[(T - 1) * n + i] = G[(T - 1) * n + i] * static_cast<S>(std::abs(V[(T - 1) * n + i] - sv) < sw);
+      DV[(T - 1) * n + i] = G[(T - 1) * n + i] * rect(V[(T - 1) * n + i], sv, sw);
       GF[(T - 1) * n + i] = DV[(T - 1) * n + i];
     }
     for (int64_t t = T - 2; t >= 0; --t) {
