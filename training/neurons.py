@@ -114,14 +114,19 @@ class SpikingRecurrence(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_spikes):
         spikes, volts, lateral = ctx.saved_tensors
-        lateral = lateral if ctx.has_lateral else None
-        native = native_recurrence() if _native_can_run(volts) else None
-        if native is not None:
-            p = ctx.p
-            grad_ff, grad_lat = native.backward(grad_spikes, spikes, volts, lateral, p.current_decay,
-                                                p.voltage_decay, p.threshold, p.window, p.reset == "hard")
-            return grad_ff, grad_lat, None
-        return (*recurrence_backward_python(grad_spikes, spikes, volts, lateral, ctx.p), None)
+        grad_ff, grad_lat = recurrence_backward(grad_spikes, spikes, volts, lateral if ctx.has_lateral else None,
+                                                ctx.p)
+        return grad_ff, grad_lat, None
+
+
+def recurrence_backward(grad_spikes, spikes, volts, lateral, p: NeuronParams):
+    """(dL/d feedforward, dL/dW_N or None) of `run_dynamics`: native code when available, else
+    `recurrence_backward_python`."""
+    native = native_recurrence() if _native_can_run(volts) else None
+    if native is not None:
+        return native.backward(grad_spikes, spikes, volts, lateral, p.current_decay, p.voltage_decay,
+                               p.threshold, p.window, p.reset == "hard")
+    return recurrence_backward_python(grad_spikes, spikes, volts, lateral, p)
 
 
 def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronParams):

@@ -1,0 +1,149 @@
+"""The spiking recurrence alone: the native kernel against the PyTorch loops, forward and backward.
+
+    python benchmarks/bench_recurrence.py [--repeats 15] [--calls 100] [--threads 1]
+                                          [--against OTHER.cpp] [--json [PATH]]
+
+Shapes are those of one TD3 update at the paper's sizes (T 5, batch 100): the `pop-det` encoder
+(110 neurons on Hopper), a hidden layer (256, with and without full lateral weights) and the output
+population (30). Variants are interleaved within every repeat and the table shows medians of the
+mean time per call. `--against` builds another version of training/csrc/spiking_recurrence.cpp (for
+example `git show REV:training/csrc/spiking_recurrence.cpp > old.cpp`) and times it in the same run,
+so that a change to the kernel is measured against what it replaces; the outputs of every variant
+are checked equal to the PyTorch loops' before anything is timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
+
+from training.native import native_recurrence  # noqa: E402
+from training.neurons import NeuronParams, recurrence_backward_python, run_dynamics_python  # noqa: E402
+
+HIDDEN = NeuronParams(0.5, 0.5, 0.5, 0.5, "hard")
+CASES = {  # name -> (neurons, params, lateral)
+    "encoder 110 (pop-det)": (110, NeuronParams(0.0, 1.0, 0.999, float("inf"), "soft"), False),
+    "hidden 256 hard": (256, HIDDEN, False),
+    "hidden 256 soft+lateral": (256, NeuronParams(0.5, 0.5, 0.5, 0.5, "soft"), True),
+    "output 30 hard": (30, HIDDEN, False),
+}
+
+
+def build_other(source: Path):
+    from torch.utils import cpp_extension
+
+    return cpp_extension.load(name="lisan_recurrence_bench_other", sources=[str(source)],
+                              extra_cflags=["-O3", "-march=native", "-ffp-contract=off"], verbose=False)
+
+
+def variants(module, p: NeuronParams):
+    """(forward, backward) callables of a compiled module with the contract of training/native.py."""
+    hard = p.reset == "hard"
+
+    def forward(ff, lat):
+        return module.forward(ff, lat, p.current_decay, p.voltage_decay, p.threshold, hard)
+
+    def backward(g, s, v, lat):
+        return module.backward(g, s, v, lat, p.current_decay, p.voltage_decay, p.threshold, p.window, hard)
+
+    return forward, backward
+
+
+def run(args) -> dict:
+    torch.set_num_threads(args.threads)
+    modules = {"native": native_recurrence()}
+    if modules["native"] is None:
+        raise SystemExit("bench_recurrence: the native kernel is unavailable here (see training/native.py)")
+    if args.against:
+        modules["against"] = build_other(Path(args.against))
+    gen = torch.Generator().manual_seed(0)
+    rows = []
+    for case, (n, p, has_lateral) in CASES.items():
+        ff = torch.randn(5, args.batch, n, generator=gen) * 0.6 + 0.3
+        lat = torch.randn(n, n, generator=gen) * 0.05 if has_lateral else None
+        if lat is not None:
+            lat.fill_diagonal_(0)
+        grad = torch.randn(5, args.batch, n, generator=gen)
+        spikes, volts = run_dynamics_python(ff, lat, p)
+        ref_grads = recurrence_backward_python(grad, spikes, volts, lat, p)
+        fns = {"python": (lambda: run_dynamics_python(ff, lat, p),
+                          lambda: recurrence_backward_python(grad, spikes, volts, lat, p))}
+        for name, module in modules.items():
+            fwd, bwd = variants(module, p)
+            s, v = fwd(ff, lat)
+            gf, _ = bwd(grad, spikes, volts, lat)
+            if not (torch.equal(s, spikes) and torch.equal(v, volts)):
+                raise SystemExit(f"bench_recurrence: {name} forward differs from the PyTorch loops ({case})")
+            if not torch.allclose(gf, ref_grads[0], rtol=1e-5, atol=1e-6):
+                raise SystemExit(f"bench_recurrence: {name} backward differs from the PyTorch loops ({case})")
+            fns[name] = (lambda fwd=fwd: fwd(ff, lat), lambda bwd=bwd: bwd(grad, spikes, volts, lat))
+        timed = {f"{name} {d}": fn for name, pair in fns.items() for d, fn in zip(("forward", "backward"), pair)}
+        for fn in timed.values():  # warm-up
+            for _ in range(10):
+                fn()
+        samples = {k: [] for k in timed}
+        for _ in range(args.repeats):
+            for k, fn in timed.items():
+                t0 = time.perf_counter()
+                for _ in range(args.calls):
+                    fn()
+                samples[k].append((time.perf_counter() - t0) / args.calls * 1e6)
+        med = {k: statistics.median(v) for k, v in samples.items()}
+        rows.append({"case": case, "us": med, "samples": samples})
+    return {"batch": args.batch, "threads": args.threads, "repeats": args.repeats, "calls": args.calls,
+            "against": args.against, "torch": torch.__version__, "rows": rows}
+
+
+def table(res: dict) -> str:
+    names = [k.removesuffix(" forward") for k in res["rows"][0]["us"] if k.endswith(" forward")]
+    head = f"{'case':<25}" + "".join(f"{n + ' fwd':>14}{n + ' bwd':>14}" for n in names)
+    lines = [f"Spiking recurrence, T 5, batch {res['batch']}, {res['threads']} thread(s), us per call, median of "
+             f"{res['repeats']} x {res['calls']} calls, torch {res['torch']}", head, "-" * len(head)]
+    for r in res["rows"]:
+        lines.append(f"{r['case']:<25}" + "".join(f"{r['us'][n + ' forward']:>14.1f}{r['us'][n + ' backward']:>14.1f}"
+                                                  for n in names))
+    lines.append("")
+    for r in res["rows"]:
+        us = r["us"]
+        ratio = [f"native {us['python forward'] / us['native forward']:.1f}x / "
+                 f"{us['python backward'] / us['native backward']:.1f}x faster than python"]
+        if "against forward" in us:
+            ratio.append(f"{us['against forward'] / us['native forward']:.2f}x / "
+                         f"{us['against backward'] / us['native backward']:.2f}x faster than --against")
+        lines.append(f"{r['case']:<25} (fwd / bwd) " + "; ".join(ratio))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--repeats", type=int, default=15, help="timed repeats per variant (median reported)")
+    p.add_argument("--calls", type=int, default=100, help="calls per timed repeat")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    p.add_argument("--batch", type=int, default=100, help="batch size (TD3's is 100)")
+    p.add_argument("--against", metavar="OTHER.cpp", help="another version of the kernel source to time beside it")
+    p.add_argument("--json", nargs="?", const="-", default=None, metavar="PATH",
+                   help="also write the results as JSON to PATH (to stdout without PATH)")
+    args = p.parse_args(argv)
+    if args.repeats < 1 or args.calls < 1 or args.threads < 1 or args.batch < 1:
+        p.error("--repeats, --calls, --threads and --batch must be at least 1")
+    if args.against and not Path(args.against).is_file():
+        p.error(f"--against: no such file: {args.against}")
+    res = run(args)
+    print(table(res))
+    if args.json == "-":
+        print(json.dumps(res, indent=2))
+    elif args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
