@@ -7,6 +7,8 @@ per-timestep implementation (training.reference.ReferenceActor, written as PopSA
 runs in the same process on the same inputs for the `popsan` network and for the `lisan` network, so
 the ratio columns are the speed-up of each preset over the PopSAN reference and, for lisan, over the
 plain implementation of the same network (the lateral products are work that PopSAN does not do).
+The last row, "popsan matmuls only", runs just the matrix products of a popsan update at its shapes
+(`MatmulFloor`): the ceiling of any implementation on this machine with torch's BLAS.
 
 Repeats are interleaved across the variants (variant A, B, ..., then again), so a slow phase of a
 shared machine hits all variants alike; the table shows the median over repeats.
@@ -80,7 +82,60 @@ def make_agent(name: str, obs_dim: int, act_dim: int, act_limit: float, batch: i
     return agent
 
 
-def time_updates(agent: TD3Agent, buf: ReplayBuffer, rng: np.random.Generator, updates: int, batch: int) -> float:
+FLOOR = "popsan matmuls only"  # the matrix products of a popsan update and nothing else
+
+
+class MatmulFloor:
+    """The matrix products of one TD3 update of the `popsan` network, at its shapes, and nothing else.
+
+    An update always runs the target actor forward, the target critics forward and the critics forward
+    and backward (weight and input gradients); every `policy_delay`-th update adds the actor forward and
+    backward (weight and input gradients, the input one for the encoder's learnable fields) and Q1
+    forward and input-gradient. `update()` has that schedule, so updates/s of this object bounds what
+    any implementation of the same network and TD3 could reach on this machine with torch's BLAS.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, batch: int, policy_delay: int = 2):
+        cfg = preset_config("popsan", obs_dim=obs_dim, act_dim=act_dim)
+        g = torch.Generator().manual_seed(0)
+        sizes = (cfg.in_pop_dim, *cfg.spiking_sizes)
+        rows = cfg.timesteps * batch
+        self.actor = [(torch.randn(rows, m, generator=g), torch.randn(n, m, generator=g), torch.randn(n, generator=g),
+                       torch.randn(rows, n, generator=g)) for m, n in zip(sizes[:-1], sizes[1:])]
+        csizes = (obs_dim + act_dim, *TD3Config().critic_hidden, 1)
+        self.critic = [(torch.randn(2, batch, m, generator=g), torch.randn(2, m, n, generator=g),
+                        torch.randn(2, 1, n, generator=g), torch.randn(2, batch, n, generator=g))
+                       for m, n in zip(csizes[:-1], csizes[1:])]
+        self.policy_delay, self.updates = policy_delay, 0
+
+    def _actor_forward(self):
+        for x, w, b, _ in self.actor:
+            torch.addmm(b, x, w.t())
+
+    def _critic_forward(self, critics: slice = slice(None)):
+        for x, w, b, _ in self.critic:
+            torch.baddbmm(b[critics], x[critics], w[critics])
+
+    def update(self, _batch=None) -> None:
+        self._actor_forward()  # target policy
+        self._critic_forward()  # target critics
+        self._critic_forward()
+        for i, (x, w, _, gy) in enumerate(self.critic):
+            torch.bmm(x.transpose(1, 2), gy)  # dL/dW
+            if i:
+                torch.bmm(gy, w.transpose(1, 2))  # dL/dx (not needed at the first layer)
+        self.updates += 1
+        if self.updates % self.policy_delay == 0:
+            self._actor_forward()
+            self._critic_forward(slice(0, 1))
+            for x, w, _, gy in self.critic:
+                torch.bmm(gy[:1], w[:1].transpose(1, 2))  # down to dL/d action
+            for x, w, _, gy in self.actor:
+                gy.t() @ x  # dL/dW
+                gy @ w  # dL/dx (the first layer's feeds the encoder's learnable fields)
+
+
+def time_updates(agent, buf: ReplayBuffer, rng: np.random.Generator, updates: int, batch: int) -> float:
     batches = [buf.sample(batch, rng) for _ in range(updates)]  # sampling is not what is measured
     t0 = time.perf_counter()
     for b in batches:
@@ -92,8 +147,9 @@ def run(args) -> dict:
     torch.set_num_threads(args.threads)
     obs_dim, act_dim, act_limit, source = env_sizes(args.env)
     buf = filled_buffer(obs_dim, act_dim, args.buffer, args.seed)
-    names = [*PRESETS, *REFERENCES.values()]
-    agents = {n: make_agent(n, obs_dim, act_dim, act_limit, args.batch_size, args.seed) for n in names}
+    names = [*PRESETS, *REFERENCES.values(), FLOOR]
+    agents = {n: make_agent(n, obs_dim, act_dim, act_limit, args.batch_size, args.seed) for n in names[:-1]}
+    agents[FLOOR] = MatmulFloor(obs_dim, act_dim, args.batch_size)
     rngs = {n: np.random.default_rng(args.seed + 1) for n in names}
     for n in names:  # warm-up: allocator, first-call overheads, optimiser state
         time_updates(agents[n], buf, rngs[n], args.warmup, args.batch_size)

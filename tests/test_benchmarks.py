@@ -1,0 +1,94 @@
+"""The benchmarks run, check what they claim to check, and the matmul floor has TD3's schedule.
+
+Nothing here is timed: speed is what the benchmarks measure, not what tests assert.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+import torch
+from torch.overrides import TorchFunctionMode
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import bench_recurrence  # noqa: E402
+import bench_training  # noqa: E402
+
+
+class CountCalls(TorchFunctionMode):
+    def __init__(self):
+        super().__init__()
+        self.calls = Counter()
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        self.calls[getattr(func, "__name__", str(func))] += 1
+        return func(*args, **(kwargs or {}))
+
+
+def test_matmul_floor_runs_the_products_of_td3s_schedule():
+    floor = bench_training.MatmulFloor(obs_dim=11, act_dim=3, batch=4)
+    with CountCalls() as counter:
+        floor.update()
+        floor.update()
+    # two updates: 3 actor forwards (two target policies, one live), 3 layers each
+    assert counter.calls["addmm"] == 3 * 3
+    # critic forwards: 2 x (target + live) + one Q1 forward for the actor loss, 3 layers each
+    assert counter.calls["baddbmm"] == 5 * 3
+    # critic backward: 3 weight + 2 input gradients per update, and 3 input gradients for the actor loss
+    assert counter.calls["bmm"] == 2 * 5 + 3
+    # actor backward: weight and input gradient of each of its 3 layers
+    assert counter.calls["matmul"] == 6
+
+
+def test_bench_training_reports_every_variant_against_the_reference():
+    res = bench_training.run(argparse.Namespace(threads=1, env="hopper", buffer=300, seed=0, batch_size=8,
+                                                warmup=1, repeats=1, updates=2, quiet=True))
+    rows = {r["variant"]: r for r in res["results"]}
+    assert set(rows) == {*bench_training.PRESETS, *bench_training.REFERENCES.values(), bench_training.FLOOR}
+    assert rows[bench_training.REFERENCE]["ratio_to_reference"] == 1.0
+    assert rows["lisan"]["ratio_to_own_reference"] == rows["lisan"]["updates_per_s"] / rows["lisan (reference)"][
+        "updates_per_s"]
+    assert all(r["updates_per_s"] > 0 for r in rows.values())
+    assert (res["obs_dim"], res["act_dim"]) == (11, 3)
+
+
+needs_native = pytest.mark.skipif(bench_training.native_recurrence() is None, reason="no native kernel here")
+
+
+@needs_native
+def test_bench_recurrence_times_every_case(tmp_path):
+    out = tmp_path / "rec.json"
+    assert bench_recurrence.main(["--repeats", "1", "--calls", "1", "--batch", "3", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert [r["case"] for r in res["rows"]] == list(bench_recurrence.CASES)
+    assert all(set(r["us"]) == {"python forward", "python backward", "native forward", "native backward"}
+               for r in res["rows"])
+
+
+class ShiftedThreshold:
+    """A stand-in for another kernel build whose forward fires at a different threshold."""
+
+    def __init__(self, native):
+        self.native = native
+
+    def forward(self, ff, lat, a, beta, vth, hard):
+        return self.native.forward(ff, lat, a, beta, vth + 0.05, hard)
+
+    def backward(self, *args):
+        return self.native.backward(*args)
+
+
+@needs_native
+def test_bench_recurrence_refuses_a_kernel_that_computes_something_else(tmp_path, monkeypatch):
+    """--against a kernel whose spikes differ stops with an error instead of timing it."""
+    other = tmp_path / "other.cpp"
+    other.write_text("// not compiled: build_other is replaced below\n")
+    monkeypatch.setattr(bench_recurrence, "build_other", lambda _: ShiftedThreshold(bench_training.native_recurrence()))
+    with pytest.raises(SystemExit, match="against forward differs"):
+        bench_recurrence.main(["--repeats", "1", "--calls", "1", "--batch", "3", "--against", str(other)])
