@@ -4,12 +4,34 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Sequence
 
-from lisan_deploy.cli import run_main
+from lisan_deploy.cli import count, run_main, seed
 from lisan_deploy.errors import LisanError
+
+
+def load_observations(path: str | Path, obs_dim: int):
+    """Calibration observations from a .npy file: a finite (N >= 1, obs_dim) array, else a one-line error."""
+    import numpy as np
+
+    path = Path(path)
+    if not path.is_file():
+        raise LisanError(f"{path} is a folder, not a .npy file" if path.is_dir()
+                         else f"calibration observations not found: {path}")
+    try:
+        obs = np.load(path, allow_pickle=False)
+    except (ValueError, EOFError, OSError):  # not .npy, truncated, or holding Python objects
+        raise LisanError(f"{path}: not a numpy .npy array of observations") from None
+    if not isinstance(obs, np.ndarray) or obs.dtype.kind not in "fiu":
+        raise LisanError(f"{path}: expected a numeric .npy array (N, {obs_dim}), not {getattr(obs, 'dtype', type(obs))}")
+    if obs.ndim != 2 or obs.shape[0] < 1 or obs.shape[1] != obs_dim:
+        raise LisanError(f"{path}: expected observations of shape (N >= 1, {obs_dim}), found {list(obs.shape)}")
+    if not np.isfinite(obs).all():
+        raise LisanError(f"{path}: the observations contain NaN or infinite values")
+    return obs.astype(np.float32)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,12 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", default=None, help="directory for the outputs (default: beside the checkpoint)")
     p.add_argument("--name", default=None, help="base name of the outputs (default: the checkpoint's stem)")
     p.add_argument("--no-onnx", action="store_true", help="write the netlist only, no integer ONNX model")
-    p.add_argument("--calibration-episodes", type=int, default=2,
+    p.add_argument("--calibration-episodes", type=count(0), default=2,
                    help="episodes of the float actor in its environment whose observations calibrate the "
                         "spike and energy statistics (0: use --calibration-obs)")
     p.add_argument("--calibration-obs", default=None, help="a .npy file of observations (N, obs_dim) to calibrate on")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first calibration episode")
-    p.add_argument("--max-steps", type=int, default=1000, help="step cap of a calibration episode")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the first calibration episode")
+    p.add_argument("--max-steps", type=count(1), default=1000, help="step cap of a calibration episode")
     p.add_argument("--quiet", action="store_true", help="print only the output paths")
     return p
 
@@ -57,7 +79,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     actor, ckpt = load_actor(ckpt_path)
     spec = spec_from_actor(actor)
     out_dir = Path(args.out_dir) if args.out_dir else ckpt_path.parent
-    stem = args.name or ckpt_path.stem
+    stem = ckpt_path.stem if args.name is None else args.name
+    if not stem or stem in (".", "..") or "/" in stem or os.sep in stem:
+        raise LisanError(f"--name {stem!r}: give a plain file name, without folders (the folder is --out-dir)")
     written = []
 
     if bits is None:
@@ -74,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     # Calibration: the float actor's own rollouts unless observations are given.
     if args.calibration_obs:
-        obs = np.load(args.calibration_obs)
+        obs = load_observations(args.calibration_obs, netlist.obs_dim)
         source = f"file {Path(args.calibration_obs).name}"
     elif args.calibration_episodes > 0:
         from training.evaluate import torch_policy

@@ -15,7 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lisan_deploy.cli import run_main
+from lisan_deploy.cli import real, run_main
 from lisan_deploy.errors import LisanError
 
 
@@ -27,9 +27,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "float actor's return on the same seeds. Exits 1 when a threshold is violated.")
     p.add_argument("log", help="MCAP log written by lisan-run")
     p.add_argument("--against", required=True, help="float model: actor checkpoint (.pt) or ONNX model (.onnx)")
-    p.add_argument("--min-spike-agreement", type=float, default=None,
+    p.add_argument("--min-spike-agreement", type=real(0.0, 1.0), default=None,
                    help="fail (exit 1) if any layer's spike agreement is below this fraction, e.g. 0.95")
-    p.add_argument("--max-action-error", type=float, default=None,
+    p.add_argument("--max-action-error", type=real(0.0), default=None,
                    help="fail (exit 1) if the mean absolute action error exceeds this")
     p.add_argument("--any-checkpoint", action="store_true",
                    help="compare against a checkpoint other than the one the netlist was exported from "
@@ -39,6 +39,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", default=None, help="write a PNG: actions over time, one step's rasters, agreement")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     return p
+
+
+def check_onnx_sizes(path: Path, session, netlist) -> None:
+    """The ONNX model's input and output sizes (where static) against the netlist's, in one line."""
+    inputs = {i.name: i.shape for i in session.get_inputs()}
+    outputs = {o.name: o.shape for o in session.get_outputs()}
+    want = {"obs": (inputs.get("obs"), [None, netlist.obs_dim]), "action": (outputs.get("action"), [None, netlist.act_dim])}
+    for i, layer in enumerate(netlist.layers):
+        want[f"spikes_{i}"] = (outputs.get(f"spikes_{i}"), [netlist.timesteps, None, layer.size])
+    for name, (shape, expected) in want.items():
+        if shape is None:
+            raise LisanError(f"{path}: the ONNX model has no {name!r}")
+        fixed = [d if isinstance(d, int) else None for d in shape]
+        if len(fixed) != len(expected) or any(a is not None and b is not None and a != b
+                                              for a, b in zip(fixed, expected)):
+            raise LisanError(f"{path} does not match the log's netlist: {name!r} has shape {list(shape)}, "
+                             f"the netlist needs {['batch' if d is None else d for d in expected]}")
 
 
 class FloatReference:
@@ -57,6 +74,7 @@ class FloatReference:
             self.outputs = ["action", *[f"spikes_{i}" for i in range(len(netlist.layers))]]
             if not set(self.outputs) <= names:
                 raise LisanError(f"{path}: the ONNX model needs outputs {', '.join(self.outputs)}")
+            check_onnx_sizes(path, self.session, netlist)
             self.actor = None
         else:
             from training.checkpoint import load_actor

@@ -13,13 +13,38 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+from .errors import LisanError
+
+
+def make_folder(path: str | os.PathLike) -> Path:
+    """Create a folder (and its parents) if missing; a one-line error if a file is in the way."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise LisanError(f"cannot create the folder {path}: a file of that name is in the way") from None
+    except PermissionError:
+        raise LisanError(f"cannot create the folder {path}: permission denied") from None
+    return path
+
+
+def prepare_file_target(target: str | os.PathLike) -> Path:
+    """Check that `target` can become a file (it is not a folder) and create its folder."""
+    target = Path(target)
+    if target.is_dir():
+        raise LisanError(f"{target} is a folder: give a file path")
+    make_folder(target.parent)
+    return target
+
 
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside `target`; on success it replaces `target` atomically."""
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    target = prepare_file_target(target)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as exc:  # name the user's path, not the temporary one
+        raise LisanError(f"cannot write {target}: {exc.strerror or exc}") from None
     os.close(fd)
     tmp_path = Path(tmp)
     umask = os.umask(0)

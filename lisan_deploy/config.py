@@ -18,6 +18,13 @@ LATERALS = ("none", "full", "band")
 ARCHITECTURES = ("spiking", "dan")
 
 
+def check_config(what: str, checks: list[tuple[bool, str]]) -> None:
+    """Raise a one-line LisanError for the first (ok, message) check that fails."""
+    for ok, message in checks:
+        if not ok:
+            raise LisanError(f"invalid {what}: {message}")
+
+
 @dataclass(frozen=True)
 class ActorConfig:
     """Everything that defines an actor. Field names double as `lisan-train` flags (`--voltage-decay`).
@@ -69,10 +76,15 @@ class ActorConfig:
             (self.std_init > 0, "std_init must be positive"),
             (self.lateral_k >= 2 and self.lateral_k % 2 == 0, "lateral_k must be an even number >= 2"),
             (self.act_limit > 0, "act_limit must be positive"),
+            (self.surrogate_window > 0, "surrogate_window must be positive"),
+            (self.obs_clip > 0, "obs_clip must be positive"),
+            (self.lateral_init_std >= 0, "lateral_init_std must not be negative"),
+            (all(math.isfinite(x) for x in (self.threshold, self.encoder_threshold, self.current_decay,
+                                           self.voltage_decay, self.std_init, self.lateral_init_std,
+                                           self.obs_clip, self.act_limit, *self.mean_range)),
+             "its numbers must be finite"),
         ]
-        for ok, message in checks:
-            if not ok:
-                raise LisanError(f"invalid actor configuration: {message}")
+        check_config("actor configuration", checks)
         if self.lateral == "band":
             too_small = [n for n in (*self.hidden, self.out_pop_dim if self.act_dim else 0) if 0 < n <= self.lateral_k]
             if too_small:

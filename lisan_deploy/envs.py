@@ -35,3 +35,17 @@ def make_env(name: str, seed: int | None = None, max_episode_steps: int | None =
         env.reset(seed=seed)
         env.action_space.seed(seed)
     return env
+
+
+def continuous_action_space(env) -> tuple[int, float]:
+    """(action size, action limit) of a Box action space symmetric around zero, else a one-line error."""
+    import numpy as np
+
+    space = env.action_space
+    low, high = getattr(space, "low", None), getattr(space, "high", None)
+    if low is None or high is None or not np.issubdtype(space.dtype, np.floating):
+        name = env.spec.id if env.spec is not None else "this environment"
+        raise LisanError(f"{name} has a {type(space).__name__} action space: the actors need continuous (Box) actions")
+    if not np.allclose(low, -high) or not np.all(np.isfinite(high)):
+        raise LisanError("the environment's action space is not bounded symmetrically around zero")
+    return int(np.prod(space.shape)), float(high.max())

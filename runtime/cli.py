@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from lisan_deploy.cli import run_main
+from lisan_deploy.cli import count, run_main, seed
 from lisan_deploy.energy import ENERGY_MODELS
 from lisan_deploy.errors import LisanError
 
@@ -21,9 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("netlist", help="netlist JSON written by lisan-export --int8")
     p.add_argument("--env", default=None, help="environment (short name or Gymnasium id); default: the netlist's")
-    p.add_argument("--episodes", type=int, default=1, help="number of episodes")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (then seed+1, ...)")
-    p.add_argument("--max-steps", type=int, default=1000, help="step cap per episode")
+    p.add_argument("--episodes", type=count(1), default=1, help="number of episodes")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the first episode (then seed+1, ...)")
+    p.add_argument("--max-steps", type=count(1), default=1000, help="step cap per episode")
     p.add_argument("--backend", choices=["numpy", "onnx"], default="numpy",
                    help="numpy: runtime engine; onnx: the integer ONNX model through onnxruntime")
     p.add_argument("--onnx", default=None, help="integer ONNX model for --backend onnx (default: beside the netlist)")
@@ -50,8 +50,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .closed_loop import run_episodes
     from .mcap_log import RunLogger
 
-    if args.episodes < 1 or args.max_steps < 1:
-        raise LisanError("--episodes and --max-steps must be at least 1")
     path = Path(args.netlist)
     netlist, chash, raw = read_netlist(path)  # one read: the log attaches these very bytes
     env_id = resolve_env_id(args.env or netlist.provenance["env_id"])

@@ -10,7 +10,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lisan_deploy.cli import run_main
+from lisan_deploy.cli import real, run_main
 from lisan_deploy.energy import ENERGY_MODELS, stage_energy_pj
 
 KEYS = ("spikes", "synops", "macs", "neuron_updates")
@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", default=None, help="MCAP log of a lisan-run of this netlist: measure from its spikes")
     p.add_argument("--model", default="horowitz45-int",
                    help=f"energy model: {', '.join(ENERGY_MODELS)}, or a JSON file with the same keys and a citation")
-    p.add_argument("--control-rate", type=float, default=None,
+    p.add_argument("--control-rate", type=real(0.0, exclusive_minimum=True), default=None,
                    help="actions per second (default: 1 / the environment's dt)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--plot", default=None, help="write a PNG: stacked energy per stage, SNN against ANN "

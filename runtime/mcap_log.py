@@ -15,6 +15,7 @@ import orjson
 from mcap.writer import CompressionType, Writer
 
 from lisan_deploy import __version__
+from lisan_deploy.atomic import prepare_file_target
 
 PROFILE = "lisan-run"
 LIBRARY = f"lisan-deploy/{__version__}"
@@ -63,8 +64,7 @@ class RunLogger:
     """Writes one run. Use as a context manager: the file is finished on exit, Ctrl-C included."""
 
     def __init__(self, path: str | Path, netlist_json: bytes, metadata: dict[str, str]):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = prepare_file_target(path)
         self._file = open(self.path, "wb")
         # Small chunks: a killed run loses at most one chunk (about a second of simulated time).
         self.writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)

@@ -52,6 +52,13 @@ def save_torch_atomic(obj: dict, path: str | Path) -> None:
         torch.save(obj, tmp)
 
 
+def shorten(text: str, limit: int = 120) -> str:
+    """`text` cut at a word boundary to at most `limit` characters, with an ellipsis if cut."""
+    if len(text) <= limit:
+        return text
+    return text[:limit].rsplit(" ", 1)[0] + " ..."
+
+
 def load_torch_file(path: str | Path, what: str = "checkpoint") -> dict:
     """torch.load with weights_only=True; any failure becomes a one-line LisanError."""
     path = Path(path)
@@ -60,8 +67,12 @@ def load_torch_file(path: str | Path, what: str = "checkpoint") -> dict:
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a bad file: report them all the same way
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise LisanError(f"{path}: not a readable {what} ({first[:120]})") from None
+        text = str(exc).strip()
+        if text.startswith("Weights only load failed"):
+            reason = "it holds Python objects, which a weights-only load does not run"
+        else:
+            reason = shorten(text.splitlines()[0] if text else type(exc).__name__)
+        raise LisanError(f"{path}: not a readable {what} ({reason})") from None
     if not isinstance(obj, dict):
         raise LisanError(f"{path}: not a lisan-deploy {what} (a {type(obj).__name__}, not a dict)")
     return obj
@@ -86,4 +97,7 @@ def load_actor(path: str | Path) -> tuple[torch.nn.Module, dict]:
         actor.load_state_dict(ckpt["state_dict"])
     except RuntimeError as exc:
         raise LisanError(f"{path}: weights do not match the configuration ({str(exc).splitlines()[0][:120]})") from None
+    for name, tensor in actor.state_dict().items():
+        if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+            raise LisanError(f"{path}: {name} holds NaN or infinite values")
     return actor.eval(), ckpt

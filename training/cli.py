@@ -7,9 +7,10 @@ import dataclasses
 import sys
 from typing import Sequence
 
-from lisan_deploy.cli import run_main
+from lisan_deploy.cli import count, run_main, seed
 from lisan_deploy.config import CODINGS, LATERALS, PRESETS, RESETS, preset_config
 from lisan_deploy.envs import SHORT_NAMES
+from lisan_deploy.errors import LisanError
 
 DEFAULT_STEPS = 1_000_000
 
@@ -57,13 +58,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue the interrupted run in RUN_DIR (its configuration is read from there)")
     # No stored default: with --resume, "was --steps given?" must hold for every spelling (--steps=N, --step N).
-    p.add_argument("--steps", type=int, default=argparse.SUPPRESS,
+    p.add_argument("--steps", type=count(1), default=argparse.SUPPRESS,
                    help=f"total environment steps (default: {DEFAULT_STEPS}; with --resume, the run's own)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the run")
-    p.add_argument("--eval-every", type=int, default=10_000, help="evaluate and checkpoint every N steps")
-    p.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
-    p.add_argument("--eval-max-steps", type=int, default=1000, help="step cap of an evaluation episode")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed of the run")
+    p.add_argument("--eval-every", type=count(1), default=10_000, help="evaluate and checkpoint every N steps")
+    p.add_argument("--eval-episodes", type=count(1), default=10, help="episodes per evaluation")
+    p.add_argument("--eval-max-steps", type=count(1), default=1000, help="step cap of an evaluation episode")
+    p.add_argument("--threads", type=count(0), default=0, help="torch CPU threads (0: torch's default)")
     p.add_argument("--no-obs-norm", action="store_true", help="disable the running observation normalisation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     actor = p.add_argument_group("actor (override the preset)")
@@ -77,6 +78,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+RESUME_FLAGS = {"--resume", "--steps", "--quiet"}
+
+
+def given_flags(argv: Sequence[str] | None) -> set[str]:
+    """The long options written on the command line, whatever their spelling (--flag=V, an unambiguous
+    prefix), found by parsing again with every default suppressed."""
+    parser = build_parser()
+    for action in parser._actions:
+        action.default = argparse.SUPPRESS
+    given = vars(parser.parse_args(sys.argv[1:] if argv is None else argv))
+    return {a.option_strings[-1] for a in parser._actions if a.dest in given and a.option_strings}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from training.td3 import TD3Config
@@ -84,6 +98,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     steps = getattr(args, "steps", None)  # None: not given on the command line
     if args.resume:
+        ignored = sorted(given_flags(argv) - RESUME_FLAGS)
+        if ignored:
+            raise LisanError(f"--resume continues the run as it was configured: {', '.join(ignored)} cannot be "
+                             "changed (only --steps and --quiet)")
         trainer = resume_run(args.resume, total_steps=steps)
         print(f"resuming {args.resume} at step {trainer.step}", file=sys.stderr)
     else:

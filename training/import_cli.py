@@ -62,6 +62,8 @@ def load_stats(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         mean, var = np.asarray(mean, np.float32).ravel(), np.asarray(var, np.float32).ravel()
     except (TypeError, ValueError):
         raise LisanError(f"{path}: mean and var must be numeric vectors") from None
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))):
+        raise LisanError(f"{path}: mean and var must be finite (found NaN or infinity)")
     return mean, var
 
 
@@ -81,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from lisan_deploy.envs import make_env, resolve_env_id
+    from lisan_deploy.envs import continuous_action_space, make_env, resolve_env_id
 
     from .checkpoint import actor_checkpoint, load_torch_file, save_torch_atomic
     from .popsan_import import actor_from_popsan
@@ -90,7 +92,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     mean, var = load_stats(args.stats)
     env_id = resolve_env_id(args.env)
     env = make_env(env_id)
-    limit = args.act_limit if args.act_limit is not None else float(env.action_space.high.max())
+    _, env_limit = continuous_action_space(env)
+    limit = args.act_limit if args.act_limit is not None else env_limit
     actor = actor_from_popsan(state, mean, var, limit)
     if actor.config.obs_dim != int(np.prod(env.observation_space.shape)):
         raise LisanError(f"the actor takes {actor.config.obs_dim} observations, {env_id} has "

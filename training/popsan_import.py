@@ -14,6 +14,7 @@ from lisan_deploy.config import preset_config
 from lisan_deploy.errors import LisanError
 
 from .actor import SpikingActor
+from .checkpoint import shorten
 
 
 def popsan_key_map(n_hidden: int) -> dict[str, str]:
@@ -52,5 +53,7 @@ def actor_from_popsan(state_dict: dict, obs_mean, obs_var, act_limit: float = 1.
     try:
         actor.load_state_dict(ours)
     except RuntimeError as exc:
-        raise LisanError(f"PopSAN weights do not fit: {str(exc).splitlines()[0][:160]}") from None
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        detail = lines[1] if len(lines) > 1 else (lines[0] if lines else type(exc).__name__)
+        raise LisanError(f"PopSAN weights do not fit this actor: {shorten(detail, 160)}") from None
     return actor.eval()

@@ -7,11 +7,14 @@ separate pieces; the training loop is `train.py`.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from lisan_deploy.config import check_config
 
 from .buffer import Batch
 from .critic import TwinCritic
@@ -33,6 +36,20 @@ class TD3Config:
     noise_clip: float = 0.5
     start_steps: int = 10_000
     critic_hidden: tuple[int, ...] = (256, 256)
+
+    def __post_init__(self) -> None:
+        check_config("TD3 configuration", [
+            (all(math.isfinite(x) and x > 0 for x in (self.actor_lr, self.critic_lr)), "learning rates must be positive"),
+            (self.batch_size >= 1 and self.buffer_size >= self.batch_size,
+             "batch_size must be at least 1 and buffer_size at least batch_size"),
+            (0 <= self.gamma <= 1, "gamma must lie in [0, 1]"),
+            (0 < self.tau <= 1, "tau must lie in (0, 1]"),
+            (self.policy_delay >= 1, "policy_delay must be at least 1"),
+            (all(math.isfinite(x) and x >= 0 for x in (self.expl_noise, self.target_noise, self.noise_clip)),
+             "noise scales and the noise clip must not be negative"),
+            (self.start_steps >= 0, "start_steps must not be negative"),
+            (len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1, "critic_hidden needs positive sizes"),
+        ])
 
 
 class TD3Agent(nn.Module):

@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lisan_deploy.atomic import write_text_atomic
-from lisan_deploy.config import ActorConfig
-from lisan_deploy.envs import make_env, resolve_env_id
+from lisan_deploy.atomic import make_folder, write_text_atomic
+from lisan_deploy.cli import SEED_LIMIT
+from lisan_deploy.config import ActorConfig, check_config
+from lisan_deploy.envs import continuous_action_space, make_env, resolve_env_id
 from lisan_deploy.errors import LisanError
 
 from .actor import build_actor
@@ -52,6 +53,15 @@ class LoopConfig:
     eval_max_steps: int = 1000
     threads: int = 0  # torch intra-op threads; 0 keeps torch's default
 
+    def __post_init__(self) -> None:
+        check_config("training loop", [
+            (self.total_steps >= 1, "total_steps must be at least 1"),
+            (0 <= self.seed < SEED_LIMIT, "seed must lie in [0, 2^63)"),
+            (self.eval_every >= 1 and self.eval_episodes >= 1 and self.eval_max_steps >= 1,
+             "eval_every, eval_episodes and eval_max_steps must be at least 1"),
+            (self.threads >= 0, "threads must not be negative (0: torch's default)"),
+        ])
+
 
 @dataclass
 class RunConfig:
@@ -70,11 +80,8 @@ class RunConfig:
 
 def complete_actor_config(cfg: ActorConfig, env) -> ActorConfig:
     """Fill in observation and action sizes and the action limit from the environment."""
-    space = env.action_space
-    if not np.allclose(space.low, -space.high):
-        raise LisanError("the environment's action space is not symmetric around zero")
-    return cfg.replace(obs_dim=int(np.prod(env.observation_space.shape)), act_dim=int(np.prod(space.shape)),
-                       act_limit=float(space.high.max()))
+    act_dim, limit = continuous_action_space(env)
+    return cfg.replace(obs_dim=int(np.prod(env.observation_space.shape)), act_dim=act_dim, act_limit=limit)
 
 
 class Trainer:
@@ -234,7 +241,7 @@ def start_run(run_dir: str | Path, run: RunConfig) -> Trainer:
     if (run_dir / "resume.pt").exists() or (run_dir / "run.json").exists():
         raise LisanError(f"{run_dir} already holds a run: continue it with --resume {run_dir}")
     trainer = Trainer(run_dir, run)  # bad names fail here, before anything is written
-    run_dir.mkdir(parents=True, exist_ok=True)
+    make_folder(run_dir)
     write_text_atomic(run_dir / "run.json", json.dumps(trainer.run.to_dict(), indent=2))
     return trainer
 
@@ -255,6 +262,11 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
                          f"({type(exc).__name__}: {first})") from None
     if total_steps is not None:
         run.loop.total_steps = total_steps
+    if not state_path.exists() and (run_dir / "latest.pt").exists():
+        # resume.pt is written at the first episode end after an evaluation; a run that ended before
+        # one has checkpoints but nothing to continue from, and starting over would overwrite them
+        raise LisanError(f"{run_dir} has checkpoints but no resume point (resume.pt): nothing to continue; "
+                         "start a new run in another folder")
     trainer = Trainer(run_dir, run)
     if state_path.exists():
         state = load_torch_file(state_path, "training state")
