@@ -15,6 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
+from lisan_deploy.atomic import check_writable
 from lisan_deploy.cli import real, run_main
 from lisan_deploy.errors import LisanError
 
@@ -199,6 +200,8 @@ def plot_report(report: dict, log, path: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.plot:
+        check_writable(args.plot)
     from lisan_deploy.netlist import Netlist
     from runtime.mcap_read import read_run_log
 

@@ -37,6 +37,18 @@ def prepare_file_target(target: str | os.PathLike) -> Path:
     return target
 
 
+def check_writable(target: str | os.PathLike) -> Path:
+    """Fail now, in one line, if `target` cannot be written: before the work that produces it, not after.
+    Creates its folder; probes with a temporary file that is removed at once."""
+    target = prepare_file_target(target)
+    try:
+        with tempfile.NamedTemporaryFile(prefix=f".{target.name}.", suffix=".probe", dir=target.parent):
+            pass
+    except OSError as exc:
+        raise LisanError(f"cannot write {target}: {exc.strerror or exc}") from None
+    return target
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside `target`; on success it replaces `target` atomically."""

@@ -10,6 +10,7 @@ from typing import Sequence
 
 import numpy as np
 
+from lisan_deploy.atomic import check_writable
 from lisan_deploy.cli import real, run_main
 from lisan_deploy.energy import ENERGY_MODELS, stage_energy_pj
 
@@ -160,6 +161,8 @@ def plot(r: dict, path: str, per_step: np.ndarray | None, episodes) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.plot:
+        check_writable(args.plot)
     from lisan_deploy.energy import load_energy_model
     from lisan_deploy.errors import LisanError
     from lisan_deploy.netlist import read_netlist

@@ -9,6 +9,7 @@ from typing import Sequence
 
 import numpy as np
 
+from lisan_deploy.atomic import check_writable
 from lisan_deploy.cli import run_main
 
 
@@ -98,6 +99,8 @@ def plot_log(log, path: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.plot:
+        check_writable(args.plot)
     from .mcap_read import read_run_log
 
     log = read_run_log(args.log)

@@ -78,6 +78,8 @@ def results(tmp_path_factory):
         "verify onnx sizes": ("lisan-verify", log, "--against", d / "small.float.onnx"),
         "energy rate": ("lisan-energy", net, "--control-rate", 0),
         "inspect plot folder": ("lisan-inspect", log, "--plot", d / "a-folder"),
+        "energy plot under a file": ("lisan-energy", net, "--plot", d / "a-file" / "energy.png"),
+        "verify plot folder": ("lisan-verify", log, "--against", ckpt, "--plot", d / "a-folder"),
     }
     return d, run_all(cases, cwd=d, timeout=400)
 
@@ -103,6 +105,8 @@ ONE_LINE = {
     "export nan stats": ("lisan-export", "obs_norm.var holds NaN"),
     "verify onnx sizes": ("lisan-verify", "does not match the log's netlist", "spikes_0"),
     "inspect plot folder": ("lisan-inspect", "is a folder"),
+    "energy plot under a file": ("lisan-energy", "a file of that name is in the way"),
+    "verify plot folder": ("lisan-verify", "is a folder"),
 }
 
 
@@ -117,6 +121,8 @@ def test_bad_values_and_paths_are_one_line_errors(results, case):
     prog, *fragments = ONE_LINE[case]
     assert_one_line_error(results[1][case], prog, *fragments)
     assert results[1][case].returncode == 2
+    if "plot" in case:  # refused before the work, not after printing a report
+        assert results[1][case].stdout == ""
 
 
 def test_nothing_written_where_refused(results):
