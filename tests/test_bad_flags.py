@@ -41,14 +41,18 @@ def results(tmp_path_factory):
     (d / "a-file").write_text("not a folder")
     np.save(d / "flat.npy", np.zeros(11, np.float32))
     (d / "garbage.npy").write_bytes(b"\x00\x01garbage")
-    # a finished-looking run with checkpoints but no resume point
+    # a run that finished (latest.pt at its last step) without writing a resume point
     (d / "no-resume").mkdir()
     cfg = RunConfig(preset_config("dan"), TD3Config(), LoopConfig(env="Pendulum-v1", total_steps=10))
     (d / "no-resume" / "run.json").write_text(json.dumps(cfg.to_dict()))
-    (d / "no-resume" / "latest.pt").write_bytes(b"")
     # a checkpoint whose observation statistics are NaN
     torch.manual_seed(0)
     actor = build_actor(preset_config("lisan", obs_dim=11, act_dim=3, hidden=(8, 8)))
+    save_torch_atomic(actor_checkpoint(actor, "Pendulum-v1", 10, 0), d / "no-resume" / "latest.pt")
+    # killed after its first checkpoint but before its first resume point: it starts again from step 0
+    (d / "killed-early").mkdir()
+    (d / "killed-early" / "run.json").write_text(json.dumps(cfg.to_dict()))
+    save_torch_atomic(actor_checkpoint(actor, "Pendulum-v1", 5, 0), d / "killed-early" / "latest.pt")
     actor.obs_norm.var.fill_(float("nan"))
     save_torch_atomic(actor_checkpoint(actor, "Hopper-v5", 0, 0), d / "nan-stats.pt")
     # a float ONNX model of other layer sizes
@@ -64,6 +68,7 @@ def results(tmp_path_factory):
         "train discrete": (*train, "--env", "CartPole-v1", "--out", d / "r2"),
         "resume with env": ("lisan-train", "--resume", d / "no-resume", "--env", "halfcheetah"),
         "resume no point": ("lisan-train", "--resume", d / "no-resume"),
+        "resume killed early": ("lisan-train", "--resume", d / "killed-early", "--quiet"),
         "run seed": ("lisan-run", net, "--no-log", "--seed", -1),
         "run log folder": ("lisan-run", net, "--max-steps", 5, "--log", d / "a-folder"),
         "run out-dir file": ("lisan-run", net, "--max-steps", 5, "--out-dir", d / "a-file"),
@@ -96,7 +101,7 @@ ONE_LINE = {
     "train tau": ("lisan-train", "tau must lie in (0, 1]"),
     "train discrete": ("lisan-train", "Discrete action space"),
     "resume with env": ("lisan-train", "--env cannot be changed"),
-    "resume no point": ("lisan-train", "no resume point"),
+    "resume no point": ("lisan-train", "finished at step 10 without a resume point"),
     "run log folder": ("lisan-run", "is a folder"),
     "run out-dir file": ("lisan-run", "a file of that name is in the way"),
     "export name": ("lisan-export", "plain file name"),
@@ -131,6 +136,16 @@ def test_nothing_written_where_refused(results):
     assert not list(d.glob("*elsewhere*")) and not list(d.parent.glob("*elsewhere*"))
     assert not (d / "no-resume" / "curve.csv").exists()  # the refused resume did not start over
     assert list((d / "a-folder").iterdir()) == []
+
+
+def test_a_run_killed_before_its_first_resume_point_starts_again(results):
+    import torch
+
+    d, res = results
+    assert res["resume killed early"].returncode == 0, res["resume killed early"].stderr
+    assert "at step 0" in res["resume killed early"].stderr
+    latest = torch.load(d / "killed-early" / "latest.pt", weights_only=True)
+    assert latest["step"] == 10 and latest["config"]["preset"] == "dan"
 
 
 def test_atomic_writes_name_the_users_path(tmp_path):

@@ -260,13 +260,16 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
         first = (str(exc).strip().splitlines() or [""])[0][:120]
         raise LisanError(f"{run_dir / 'run.json'}: not a readable run configuration "
                          f"({type(exc).__name__}: {first})") from None
+    if not state_path.exists() and (run_dir / "latest.pt").exists():
+        # resume.pt is written at the first episode end after an evaluation. Killed before that, the run
+        # starts again from step 0 (the same seed gives the same checkpoints again). A run that finished
+        # without one has nothing to continue from, and starting over would replace its checkpoints.
+        done = int(load_torch_file(run_dir / "latest.pt").get("step", 0))
+        if done >= run.loop.total_steps:
+            raise LisanError(f"{run_dir} finished at step {done} without a resume point (resume.pt): nothing to "
+                             "continue; start a new run in another folder")
     if total_steps is not None:
         run.loop.total_steps = total_steps
-    if not state_path.exists() and (run_dir / "latest.pt").exists():
-        # resume.pt is written at the first episode end after an evaluation; a run that ended before
-        # one has checkpoints but nothing to continue from, and starting over would overwrite them
-        raise LisanError(f"{run_dir} has checkpoints but no resume point (resume.pt): nothing to continue; "
-                         "start a new run in another folder")
     trainer = Trainer(run_dir, run)
     if state_path.exists():
         state = load_torch_file(state_path, "training state")
