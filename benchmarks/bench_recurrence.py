@@ -15,7 +15,6 @@ are checked equal to the PyTorch loops' before anything is timed.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -25,6 +24,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
+from lisan_deploy.cli import count  # noqa: E402
+from report import add_json_flag, print_report  # noqa: E402
 from training.native import native_recurrence  # noqa: E402
 from training.neurons import NeuronParams, recurrence_backward_python, run_dynamics_python  # noqa: E402
 
@@ -124,24 +125,17 @@ def table(res: dict) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--repeats", type=int, default=15, help="timed repeats per variant (median reported)")
-    p.add_argument("--calls", type=int, default=100, help="calls per timed repeat")
-    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    p.add_argument("--batch", type=int, default=100, help="batch size (TD3's is 100)")
+    p.add_argument("--repeats", type=count(1), default=15, help="timed repeats per variant (median reported)")
+    p.add_argument("--calls", type=count(1), default=100, help="calls per timed repeat")
+    p.add_argument("--threads", type=count(1), default=1, help="torch intra-op threads")
+    p.add_argument("--batch", type=count(1), default=100, help="batch size (TD3's is 100)")
     p.add_argument("--against", metavar="OTHER.cpp", help="another version of the kernel source to time beside it")
-    p.add_argument("--json", nargs="?", const="-", default=None, metavar="PATH",
-                   help="also write the results as JSON to PATH (to stdout without PATH)")
+    add_json_flag(p)
     args = p.parse_args(argv)
-    if args.repeats < 1 or args.calls < 1 or args.threads < 1 or args.batch < 1:
-        p.error("--repeats, --calls, --threads and --batch must be at least 1")
     if args.against and not Path(args.against).is_file():
         p.error(f"--against: no such file: {args.against}")
     res = run(args)
-    print(table(res))
-    if args.json == "-":
-        print(json.dumps(res, indent=2))
-    elif args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+    print_report(table(res), res, args.json)
     return 0
 
 

@@ -19,7 +19,6 @@ shared machine hits all variants alike; the table shows the median over repeats.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import sys
@@ -31,7 +30,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
+from lisan_deploy.cli import count  # noqa: E402
 from lisan_deploy.config import preset_config  # noqa: E402
+from report import add_json_flag, print_report  # noqa: E402
 from training.actor import build_actor  # noqa: E402
 from training.buffer import ReplayBuffer  # noqa: E402
 from training.native import native_recurrence  # noqa: E402
@@ -188,26 +189,19 @@ def table(res: dict) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--repeats", type=int, default=5, help="timed repeats per variant (median reported)")
-    p.add_argument("--updates", type=int, default=200, help="TD3 updates per timed repeat")
-    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    p.add_argument("--json", nargs="?", const="-", default=None, metavar="PATH",
-                   help="also write the results as JSON to PATH (to stdout without PATH)")
+    p.add_argument("--repeats", type=count(1), default=5, help="timed repeats per variant (median reported)")
+    p.add_argument("--updates", type=count(1), default=200, help="TD3 updates per timed repeat")
+    p.add_argument("--threads", type=count(1), default=1, help="torch intra-op threads")
+    add_json_flag(p)
     p.add_argument("--env", default="hopper", help="environment whose sizes are used (default hopper)")
-    p.add_argument("--batch-size", type=int, default=100)
-    p.add_argument("--buffer", type=int, default=20_000, help="transitions in the filled replay buffer")
-    p.add_argument("--warmup", type=int, default=20, help="untimed updates per variant first")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch-size", type=count(1), default=100, help="TD3 mini-batch size")
+    p.add_argument("--buffer", type=count(1), default=20_000, help="transitions in the filled replay buffer")
+    p.add_argument("--warmup", type=count(0), default=20, help="untimed updates per variant first")
+    p.add_argument("--seed", type=count(0), default=0, help="seed of the networks, buffer and batches")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     args = p.parse_args(argv)
-    if args.repeats < 1 or args.updates < 1 or args.threads < 1:
-        p.error("--repeats, --updates and --threads must be at least 1")
     res = run(args)
-    print(table(res))
-    if args.json == "-":
-        print(json.dumps(res, indent=2))
-    elif args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+    print_report(table(res), res, args.json)
     return 0
 
 

@@ -1,0 +1,22 @@
+"""What the benchmarks share: the --json flag and printing a table with its JSON beside it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from lisan_deploy.atomic import write_text_atomic
+
+
+def add_json_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", nargs="?", const="-", default=None, metavar="PATH",
+                   help="also write the results as JSON to PATH (to stdout without PATH)")
+
+
+def print_report(table: str, results: dict, json_target: str | None) -> None:
+    """The table on stdout; the results as JSON on stdout (`-`) or, atomically, in a file."""
+    print(table)
+    if json_target == "-":
+        print(json.dumps(results, indent=2))
+    elif json_target:
+        write_text_atomic(json_target, json.dumps(results, indent=2) + "\n")
