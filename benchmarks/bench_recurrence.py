@@ -58,6 +58,53 @@ def variants(module, p: NeuronParams):
     return forward, backward
 
 
+class TimedKernel:
+    """The native module with the wall time of every forward and backward call added up."""
+
+    def __init__(self, module):
+        self.module, self.seconds, self.calls = module, {"forward": 0.0, "backward": 0.0}, {"forward": 0, "backward": 0}
+
+    def _timed(self, name, *args):
+        t0 = time.perf_counter()
+        out = getattr(self.module, name)(*args)
+        self.seconds[name] += time.perf_counter() - t0
+        self.calls[name] += 1
+        return out
+
+    def forward(self, *args):
+        return self._timed("forward", *args)
+
+    def backward(self, *args):
+        return self._timed("backward", *args)
+
+
+def in_update_us_per_call(updates: int, batch: int) -> dict:
+    """Mean us per native call inside TD3 updates of the popsan preset on Hopper's sizes: the same
+    calls as the table's encoder, hidden (twice) and output rows, but between the update's matrix
+    products, with whatever the caches then hold."""
+    import numpy as np
+
+    import bench_training
+    from training import neurons
+
+    agent = bench_training.make_agent("popsan", 11, 3, 1.0, batch, 0)
+    buf = bench_training.filled_buffer(11, 3, 2000, 0)
+    rng = np.random.default_rng(1)
+    batches = [buf.sample(batch, rng) for _ in range(updates + 20)]
+    timed = TimedKernel(native_recurrence())
+    original = neurons.native_recurrence
+    neurons.native_recurrence = lambda: timed
+    try:
+        for b in batches[:20]:
+            agent.update(b)
+        timed.__init__(timed.module)
+        for b in batches[20:]:
+            agent.update(b)
+    finally:
+        neurons.native_recurrence = original
+    return {k: timed.seconds[k] / max(timed.calls[k], 1) * 1e6 for k in timed.seconds}
+
+
 def run(args) -> dict:
     torch.set_num_threads(args.threads)
     modules = {"native": native_recurrence()}
@@ -99,8 +146,11 @@ def run(args) -> dict:
                 samples[k].append((time.perf_counter() - t0) / args.calls * 1e6)
         med = {k: statistics.median(v) for k, v in samples.items()}
         rows.append({"case": case, "us": med, "samples": samples})
-    return {"batch": args.batch, "threads": args.threads, "repeats": args.repeats, "calls": args.calls,
-            "against": args.against, "torch": torch.__version__, "rows": rows}
+    res = {"batch": args.batch, "threads": args.threads, "repeats": args.repeats, "calls": args.calls,
+           "against": args.against, "torch": torch.__version__, "rows": rows}
+    if args.in_update:
+        res["in_update_us_per_call"] = in_update_us_per_call(args.in_update, args.batch)
+    return res
 
 
 def table(res: dict) -> str:
@@ -120,6 +170,14 @@ def table(res: dict) -> str:
             ratio.append(f"{us['against forward'] / us['native forward']:.2f}x / "
                          f"{us['against backward'] / us['native backward']:.2f}x faster than --against")
         lines.append(f"{r['case']:<25} (fwd / bwd) " + "; ".join(ratio))
+    if "in_update_us_per_call" in res:
+        us = {r["case"]: r["us"] for r in res["rows"]}
+        mix = [us["encoder 110 (pop-det)"], us["hidden 256 hard"], us["hidden 256 hard"], us["output 30 hard"]]
+        alone = [sum(u[f"native {d}"] for u in mix) / 4 for d in ("forward", "backward")]
+        inside = res["in_update_us_per_call"]
+        lines += ["", f"native kernel inside popsan TD3 updates: forward {inside['forward']:.1f} us/call, backward "
+                      f"{inside['backward']:.1f} us/call; the same calls alone (mean of encoder, hidden x2, output): "
+                      f"{alone[0]:.1f} / {alone[1]:.1f}"]
     return "\n".join(lines)
 
 
@@ -130,6 +188,8 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=count(1), default=1, help="torch intra-op threads")
     p.add_argument("--batch", type=count(1), default=100, help="batch size (TD3's is 100)")
     p.add_argument("--against", metavar="OTHER.cpp", help="another version of the kernel source to time beside it")
+    p.add_argument("--in-update", type=count(0), default=0, metavar="N",
+                   help="also time the kernel's calls inside N TD3 updates of the popsan preset")
     add_json_flag(p)
     args = p.parse_args(argv)
     if args.against and not Path(args.against).is_file():

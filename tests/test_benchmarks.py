@@ -64,8 +64,11 @@ needs_native = pytest.mark.skipif(bench_training.native_recurrence() is None, re
 @needs_native
 def test_bench_recurrence_times_every_case(tmp_path):
     out = tmp_path / "rec.json"
-    assert bench_recurrence.main(["--repeats", "1", "--calls", "1", "--batch", "3", "--json", str(out)]) == 0
+    assert bench_recurrence.main(["--repeats", "1", "--calls", "1", "--batch", "3", "--in-update", "3",
+                                  "--json", str(out)]) == 0
     res = json.loads(out.read_text())
+    assert set(res["in_update_us_per_call"]) == {"forward", "backward"}
+    assert all(v > 0 for v in res["in_update_us_per_call"].values())  # the proxy saw the update's calls
     assert [r["case"] for r in res["rows"]] == list(bench_recurrence.CASES)
     assert all(set(r["us"]) == {"python forward", "python backward", "native forward", "native backward"}
                for r in res["rows"])
