@@ -162,13 +162,13 @@ def test_import_statistics_must_be_finite(tmp_path):
     from training.import_cli import load_stats
 
     path = tmp_path / "stats.json"
-    path.write_text(json.dumps({"mean": [0.0, float("nan")], "var": [1.0, 1.0]}).replace("NaN", "NaN"))
+    path.write_text(json.dumps({"mean": [0.0, float("nan")], "var": [1.0, 1.0]}))
     with pytest.raises(LisanError, match="must be finite"):
         load_stats(path)
 
 
 def test_long_load_errors_are_cut_at_a_word():
-    from training.checkpoint import shorten
+    from lisan_deploy.errors import shorten
 
     text = "one two three " * 20
     cut = shorten(text, 30)

@@ -23,7 +23,7 @@ import torch
 from lisan_deploy import __version__
 from lisan_deploy.atomic import atomic_path
 from lisan_deploy.config import ActorConfig
-from lisan_deploy.errors import LisanError
+from lisan_deploy.errors import LisanError, shorten
 
 from .actor import build_actor
 
@@ -50,13 +50,6 @@ def save_torch_atomic(obj: dict, path: str | Path) -> None:
     """torch.save into a temporary file that replaces `path` only once complete."""
     with atomic_path(path) as tmp:
         torch.save(obj, tmp)
-
-
-def shorten(text: str, limit: int = 120) -> str:
-    """`text` cut at a word boundary to at most `limit` characters, with an ellipsis if cut."""
-    if len(text) <= limit:
-        return text
-    return text[:limit].rsplit(" ", 1)[0] + " ..."
 
 
 def load_torch_file(path: str | Path, what: str = "checkpoint") -> dict:

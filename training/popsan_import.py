@@ -11,10 +11,9 @@ import numpy as np
 import torch
 
 from lisan_deploy.config import preset_config
-from lisan_deploy.errors import LisanError
+from lisan_deploy.errors import LisanError, shorten
 
 from .actor import SpikingActor
-from .checkpoint import shorten
 
 
 def popsan_key_map(n_hidden: int) -> dict[str, str]:
