@@ -24,8 +24,10 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def build_netlist(spec: FloatActorSpec, bits: int, provenance: dict) -> Netlist:
-    obs, enc, layers, dec = quantize_actor(spec, bits)
+def build_netlist(spec: FloatActorSpec, bits: int, provenance: dict,
+                  weight_shifts: tuple[int, ...] | None = None) -> Netlist:
+    """`weight_shifts`: the exponents K of a fixed-point checkpoint (None: chosen by the bound analysis)."""
+    obs, enc, layers, dec = quantize_actor(spec, bits, weight_shifts)
     bounds = analyze(obs, enc, layers, dec)
     if not bounds["ok"]:
         bad = [s["stage"] for s in bounds["stages"] if not s["ok"]]

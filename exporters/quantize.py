@@ -140,21 +140,31 @@ def quantize_decoder(weight: np.ndarray, bias: np.ndarray, timesteps: int, act_l
                           tanh_table(), TANH_TABLE_FRAC_BITS, float(act_limit), scale.astype(np.float32))
 
 
-def quantize_actor(spec: FloatActorSpec, bits: int):
-    """The whole actor: (observation, encoder, layers, decoder) of a netlist at `bits`-bit weights."""
+def observation_clip(cfg: ActorConfig, enc_mean: np.ndarray, enc_std: np.ndarray) -> float:
+    """The clip of the normalised observation: the actor's, or without normalisation (no clip in the
+    float actor) far enough to cover every receptive field out to where it is zero."""
+    if cfg.obs_norm:
+        return cfg.obs_clip
+    return float(np.abs(enc_mean).max() + 6 * np.abs(enc_std).max())
+
+
+def quantize_actor(spec: FloatActorSpec, bits: int, weight_shifts: tuple[int, ...] | None = None):
+    """The whole actor: (observation, encoder, layers, decoder) of a netlist at `bits`-bit weights.
+
+    `weight_shifts` fixes each spiking layer's exponent K (a fixed-point checkpoint records the K it
+    was trained with); None picks each by the bound analysis (`quantize_layer`)."""
     if not 2 <= bits <= 8:
         raise LisanError(f"--bits must lie in 2..8, not {bits}")
+    if weight_shifts is not None and len(weight_shifts) != len(spec.layers):
+        raise LisanError(f"{len(weight_shifts)} weight exponents given for {len(spec.layers)} spiking layers")
     cfg = spec.config
-    if cfg.obs_norm:
-        clip = cfg.obs_clip
-    else:  # no clip in the float actor: cover every receptive field out to where it is zero
-        clip = float(np.abs(spec.enc_mean).max() + 6 * np.abs(spec.enc_std).max())
-    obs = quantize_observation(spec.obs_mean, spec.obs_var, clip)
+    obs = quantize_observation(spec.obs_mean, spec.obs_var, observation_clip(cfg, spec.enc_mean, spec.enc_std))
     enc = quantize_encoder(spec.enc_mean, spec.enc_std, cfg.coding, cfg.timesteps, cfg.encoder_threshold,
                            obs.frac_bits, obs.q_max)
     names = [f"hidden{i + 1}" for i in range(len(cfg.hidden))] + ["output"]
     layers = tuple(
-        quantize_layer(name, layer, cfg, bits, input_shift=STIM_BITS if (i == 0 and cfg.coding == "pop") else 0)
+        quantize_layer(name, layer, cfg, bits, input_shift=STIM_BITS if (i == 0 and cfg.coding == "pop") else 0,
+                       weight_shift=None if weight_shifts is None else weight_shifts[i])
         for i, (name, layer) in enumerate(zip(names, spec.layers))
     )
     dec = quantize_decoder(spec.dec_weight, spec.dec_bias, cfg.timesteps, cfg.act_limit, bits)

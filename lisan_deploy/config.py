@@ -144,3 +144,31 @@ def preset_config(name: str, **overrides) -> ActorConfig:
 
 # Observation normalisation: x_norm = clip((x - mean) / sqrt(var + OBS_NORM_EPS), -obs_clip, obs_clip).
 OBS_NORM_EPS = 1.1920928955078125e-07  # float32 machine epsilon, as PopSAN's normaliser
+
+
+@dataclass(frozen=True)
+class FixedPointConfig:
+    """What turns a float spiking actor into one integer actor: the weight width and, per spiking
+    layer, the weight exponent K (docs/fixed-point.md). Post-training export picks K by the bound
+    analysis; a checkpoint fine-tuned under the bit-true forward records the K it was trained with,
+    and the exporter then uses exactly these, so that the netlist is the actor that was trained."""
+
+    bits: int
+    weight_shifts: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "weight_shifts", tuple(int(k) for k in self.weight_shifts))
+        check_config("fixed-point configuration", [
+            (isinstance(self.bits, int) and 2 <= self.bits <= 8, f"bits must lie in 2..8, not {self.bits}"),
+            (len(self.weight_shifts) >= 1 and all(0 <= k <= 12 for k in self.weight_shifts),
+             "weight_shifts needs one K in 0..12 (the netlist schema's range) per spiking layer"),
+        ])
+
+    def to_dict(self) -> dict:
+        return {"bits": self.bits, "weight_shifts": list(self.weight_shifts)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "FixedPointConfig":
+        if not isinstance(d, dict) or set(d) != {"bits", "weight_shifts"}:
+            raise LisanError("invalid fixed-point configuration: expected the fields bits and weight_shifts")
+        return cls(int(d["bits"]), tuple(d["weight_shifts"]))
