@@ -1,12 +1,16 @@
-"""Fidelity of the fixed-point export to the float actor, at several weight widths.
+"""Fidelity of fixed-point actors to their float actor, as statistics over many seeded episodes.
 
-    python benchmarks/fidelity.py --popsan ../shared/external/popsan-halfcheetah   # the authors' PopSAN actor
-    python benchmarks/fidelity.py --checkpoint runs/lisan-hopper-s0/best.pt         # a lisan-deploy actor
-    options: --bits 8 6 4 --episodes 10 --json out.json
+    python benchmarks/fidelity.py --checkpoint examples/hopper-lisan/actor.pt --bits 8 4 \\
+        --fine-tuned runs/hopper-int8/best.pt runs/hopper-int4/best.pt          # post-training and fine-tuned
+    python benchmarks/fidelity.py --popsan ../shared/external/popsan-halfcheetah --bits 8 6 4
+    options: --episodes 100 (seeds 0..N-1) --json out.json
 
-For each width: spike agreement per layer (fraction of neuron-timesteps where the fixed-point spike
-equals the float spike on the same observations, taken from one float-actor episode), action error,
-and the closed-loop return of the engine against the float actor over seeded episodes 0..N-1.
+Rows: the float actor; its post-training export at each --bits (the exporter's choice of everything);
+each --fine-tuned checkpoint (a fixed-point checkpoint of lisan-train --fixed-point, run as the netlist
+that lisan-export writes of it). For each: the mean closed-loop return over the same seeded episodes
+with its 95 % bootstrap interval, the ratio to the float actor's with its interval (paired by seed),
+catastrophic episodes (return below half the float actor's median) on each side, and open-loop spike
+agreement per layer with the float actor on the observations of one float-actor episode.
 """
 
 from __future__ import annotations
@@ -18,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
 
 def load_popsan(folder: Path):
@@ -31,49 +37,79 @@ def load_popsan(folder: Path):
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--checkpoint", help="a lisan-deploy actor checkpoint")
-    src.add_argument("--popsan", help="a folder with PopSAN's actor_state_dict.pt and obs_normalization.json")
-    p.add_argument("--bits", type=int, nargs="+", default=[8, 6, 4], help="weight widths to measure")
-    p.add_argument("--episodes", type=int, default=10, help="closed-loop episodes (seeds 0..N-1)")
+    src.add_argument("--checkpoint", help="the float actor: a lisan-deploy actor checkpoint")
+    src.add_argument("--popsan", help="the float actor: a folder with PopSAN's actor_state_dict.pt and obs_normalization.json")
+    p.add_argument("--bits", type=int, nargs="*", default=[8, 6, 4], help="post-training export widths to measure")
+    p.add_argument("--fine-tuned", nargs="*", default=[], help="fixed-point checkpoints fine-tuned from this actor")
+    p.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (seeds 0..N-1)")
+    p.add_argument("--max-steps", type=int, default=1000, help="step cap per episode")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = p.parse_args()
     torch.set_num_threads(1)
 
     from exporters.fidelity import open_loop_fidelity
-    from lisan_deploy.rollout import episode_returns, rollout_observations
     from exporters.float_spec import spec_from_actor
     from exporters.netlist_export import build_netlist
+    from lisan_deploy.provenance import environment_versions, versions_line
+    from lisan_deploy.rollout import episode_returns, rollout_observations
+    from lisan_deploy.stats import compare_returns
     from runtime.engine import Engine
-    from training.checkpoint import load_actor
+    from training.checkpoint import checkpoint_fixed_point, load_actor
     from training.evaluate import torch_policy
+    from training.finetune import integer_engine
 
     if args.popsan:
         actor, env_id = load_popsan(Path(args.popsan))
         name = "PopSAN HalfCheetah (authors' actor)"
     else:
         actor, ckpt = load_actor(args.checkpoint)
+        if checkpoint_fixed_point(ckpt, args.checkpoint) is not None:
+            raise SystemExit(f"{args.checkpoint} is a fixed-point checkpoint: give its float source as --checkpoint")
         env_id, name = ckpt["env_id"], f"{actor.config.preset} {ckpt['env_id']} ({args.checkpoint})"
     seeds = list(range(args.episodes))
     obs = rollout_observations(torch_policy(actor), env_id, 1, 1000, 1000)
-    float_returns = episode_returns(torch_policy(actor), env_id, seeds)
-    result = {"actor": name, "env_id": env_id, "seeds": seeds, "float_returns": float_returns.tolist(),
-              "float_return_mean": float(float_returns.mean()), "bits": {}}
+    float_returns = episode_returns(torch_policy(actor), env_id, seeds, args.max_steps)
+    result = {"actor": name, "env_id": env_id, "seeds": [0, args.episodes - 1], "versions": environment_versions(),
+              "float_returns": float_returns.tolist(), "float_return_mean": float(float_returns.mean()), "rows": []}
+    print(versions_line())
     print(f"{name}: float return {float_returns.mean():.1f} over seeds 0..{args.episodes - 1}", flush=True)
-    print(f"{'bits':>4} {'return':>9} {'ratio':>7}  spike agreement per layer          action err mean/max")
-    for bits in args.bits:
-        engine = Engine(build_netlist(spec_from_actor(actor), bits, {"preset": actor.config.preset, "env_id": env_id}))
+    print(f"{'integer actor':<34} {'return [95% CI]':>24} {'of float [95% CI]':>24} {'catastrophes':>13}  "
+          "spike agreement per layer   action err", flush=True)
+
+    rows = [(f"post-training {bits} bit", lambda bits=bits: Engine(build_netlist(
+        spec_from_actor(actor), bits, {"preset": actor.config.preset, "env_id": env_id}))) for bits in args.bits]
+    for path in args.fine_tuned:
+        tuned, tck = load_actor(path)
+        fp = checkpoint_fixed_point(tck, path)
+        if fp is None:
+            raise SystemExit(f"{path} is not a fixed-point checkpoint (lisan-train --fixed-point writes them)")
+        rows.append((f"fine-tuned {fp.bits} bit ({Path(path).parent.name}, step {tck['step']})",
+                     lambda tuned=tuned, fp=fp: integer_engine(tuned, fp, env_id)))
+    for label, make in rows:
+        engine = make()
         f = open_loop_fidelity(actor, engine, obs)
-        returns = episode_returns(engine.act, env_id, seeds)
-        ratio = returns.mean() / float_returns.mean()
-        result["bits"][bits] = dict(f, returns=returns.tolist(), return_mean=float(returns.mean()), ratio=float(ratio))
+        returns = episode_returns(engine.act, env_id, seeds, args.max_steps)
+        s = compare_returns(returns, float_returns)
+        result["rows"].append(dict(f, label=label, returns=returns.tolist(), statistics=s))
         agree = " / ".join(f"{100 * r['agreement']:.2f}" for r in f["layers"])
-        print(f"{bits:>4} {returns.mean():>9.1f} {100 * ratio:>6.1f}%  {agree:<34} "
-              f"{f['action_error_mean']:.4f} / {f['action_error_max']:.4f}", flush=True)
+        ret = f"{s['deployed_mean']:.1f} [{s['deployed_ci'][0]:.0f}, {s['deployed_ci'][1]:.0f}]"
+        ratio = f"{100 * s['ratio']:.2f}% [{100 * s['ratio_ci'][0]:.1f}, {100 * s['ratio_ci'][1]:.1f}]"
+        cat = f"{s['deployed_catastrophes']} vs {s['reference_catastrophes']}"
+        print(f"{label:<34} {ret:>24} {ratio:>24} {cat:>13}  {agree:<27} {f['action_error_mean']:.4f}", flush=True)
+    print(f"float return {float_returns.mean():.1f} [{result_ci(float_returns)}]; catastrophic: return below "
+          f"{0.5 * np.median(float_returns):.1f} (half the float median)")
     if args.json:
         from lisan_deploy.atomic import write_text_atomic
 
         write_text_atomic(args.json, json.dumps(result, indent=2))
     return 0
+
+
+def result_ci(returns) -> str:
+    from lisan_deploy.stats import compare_returns
+
+    s = compare_returns(returns, returns)
+    return f"{s['reference_ci'][0]:.0f}, {s['reference_ci'][1]:.0f}"
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ as the engine does, else in float64. So float64 here computes the int32 equation
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,7 +69,7 @@ class IntegerLayer:
     weights: torch.Tensor         # (N, M) integer mantissas, in the exact matmul dtype
     bias: torch.Tensor            # (N,) float64
     threshold: torch.Tensor       # (N,) float64
-    spike_matrix: torch.Tensor | None   # (N, N) float64: (W_N 2^K - diag(R))^T, what o(t-1) adds to v(t)
+    spike_matrix: torch.Tensor | None   # (N, N) float32 integers: (W_N 2^K - diag(R))^T, what o(t-1) adds to v(t)
     state_scale: torch.Tensor     # (N,) float64: s_i 2^K, integer units per float unit
     current_decay: int            # D_a
     voltage_decay: int            # D_b
@@ -105,13 +106,43 @@ class IntegerActor:
     action_step: torch.Tensor     # float32 scalar: action_limit / 2^14
 
 
+_TABLES: dict[str, torch.Tensor] = {}
+
+
+def _table(name: str, build) -> torch.Tensor:
+    """The encoder's Gaussian and the decoder's tanh table (fixed by the format), built once."""
+    if name not in _TABLES:
+        _TABLES[name] = torch.from_numpy(build().astype(np.int64))
+    return _TABLES[name]
+
+
 def _round(x: torch.Tensor) -> torch.Tensor:
     return torch.round(x)  # half to even, as np.rint
 
 
+_NO_GRAD_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def quantize(actor, fp: FixedPointConfig, norm=None) -> IntegerActor:
     """The integers of `actor` at `fp`, computed as exporters/quantize.py computes them (same float64
-    operations in the same order, so the same integers; tests/test_bit_true.py compares them)."""
+    operations in the same order, so the same integers; tests/test_bit_true.py compares them).
+
+    Without autograd the result is cached per actor until a parameter or statistic changes (torch
+    counts in-place changes in each tensor's `_version`): TD3's target actor changes every
+    policy_delay updates, not every forward."""
+    norm = actor.obs_norm if norm is None else norm
+    if torch.is_grad_enabled():
+        return _quantize(actor, fp, norm)
+    tensors = [*actor.parameters(), norm.mean, norm.var]
+    key = (fp, id(norm), tuple((id(t), t._version) for t in tensors))
+    hit = _NO_GRAD_CACHE.get(actor)
+    if hit is None or hit[0] != key:
+        hit = (key, _quantize(actor, fp, norm))
+        _NO_GRAD_CACHE[actor] = hit
+    return hit[1]
+
+
+def _quantize(actor, fp: FixedPointConfig, norm) -> IntegerActor:
     from exporters.quantize import (GAUSS_TABLE_FRAC_BITS, OBS_FRAC_BITS, STIM_BITS, TANH_TABLE_FRAC_BITS,
                                     gaussian_table, observation_clip, tanh_table)
 
@@ -119,7 +150,6 @@ def quantize(actor, fp: FixedPointConfig, norm=None) -> IntegerActor:
     if len(fp.weight_shifts) != len(actor.layers):
         raise LisanError(f"fixed-point configuration has {len(fp.weight_shifts)} weight exponents for "
                          f"{len(actor.layers)} spiking layers")
-    norm = actor.obs_norm if norm is None else norm
     d64 = lambda t: t.detach().double()  # noqa: E731
     mu, sigma = d64(actor.encoder.mean)[0], d64(actor.encoder.std)[0]
 
@@ -176,7 +206,7 @@ def quantize(actor, fp: FixedPointConfig, norm=None) -> IntegerActor:
         da, db = quantize_decay(cfg.current_decay), quantize_decay(cfg.voltage_decay)
         layers.append(IntegerLayer(
             name=name, weights=wq.to(exact), bias=_round(b * state_scale), threshold=threshold,
-            spike_matrix=spike_matrix.t().contiguous() if bool(spike_matrix.any()) else None,
+            spike_matrix=spike_matrix.t().float().contiguous() if (lat_q is not None or decrement is not None) else None,
             state_scale=state_scale, current_decay=da, voltage_decay=db, hard_reset=cfg.reset == "hard",
             input_shift=input_shift, weight_shift=K, lateral=lat_q, reset_decrement=decrement,
             weight_grad=straight_through(layer.ff.weight, (wq / scale[:, None]).float()),
@@ -196,10 +226,10 @@ def quantize(actor, fp: FixedPointConfig, norm=None) -> IntegerActor:
         dshift -= 1
     return IntegerActor(
         gain=gain, offset=offset, q_max=q_max, centers=centers, inv_width=inv_width, index_shift=shift,
-        gauss_table=torch.from_numpy(gaussian_table().astype(np.int64)),
+        gauss_table=_table("gauss", gaussian_table),
         enc_threshold=int(round(cfg.encoder_threshold * (1 << STIM_BITS))), layers=layers,
         dec_weights=dw.long(), dec_bias=db_.long(), dec_scale=dec_scale, index_mult=mult(dshift).long(),
-        dec_shift=dshift, tanh_table=torch.from_numpy(tanh_table().astype(np.int64)),
+        dec_shift=dshift, tanh_table=_table("tanh", tanh_table),
         action_step=torch.tensor(np.float32(cfg.act_limit / (1 << ACTION_FRAC_BITS))))
 
 
@@ -225,10 +255,11 @@ def encoder_integers(ia: IntegerActor, q: torch.Tensor, coding: str, T: int) -> 
     return a, torch.diff(n, dim=0, prepend=torch.zeros_like(n[:1])).float()
 
 
-def layer_integers(layer: IntegerLayer, x: torch.Tensor):
+def layer_integers(layer: IntegerLayer, x: torch.Tensor, currents: bool = False):
     """Inputs (T, B, M) in float units (spikes 0/1, or A / 2^s for graded input) -> spikes (T, B, N)
-    float32, voltages and currents (T, B, N) float64 integers: the equations of lifs docstring
-    (lisan_deploy/fixedpoint/lif.py), all integers, saturation applied at every step."""
+    float32 and voltages (T, B, N) float64 integers (with `currents`, also the currents): the equations
+    of lisan_deploy/fixedpoint/lif.py, all integers, saturation applied at every step. The spike matrix
+    product is float32, exact as in the engine (the bound analysis keeps its sums below 2^24)."""
     T, B, M = x.shape
     xi = x * (1 << layer.input_shift) if layer.input_shift else x
     if T > 1 and x.stride(0) == 0:  # graded input, the same at every timestep
@@ -243,23 +274,28 @@ def layer_integers(layer: IntegerLayer, x: torch.Tensor):
     da, db = layer.current_decay / DECAY_ONE, layer.voltage_decay / DECAY_ONE
     spikes = torch.empty(ff.shape, dtype=torch.float32)
     volts = torch.empty(ff.shape, dtype=torch.float64)
-    currents = torch.empty(ff.shape, dtype=torch.float64)
-    c = v = o = None
+    cur = torch.empty(ff.shape, dtype=torch.float64) if currents else None
+    m = layer.spike_matrix
+    c = v = None
     for t in range(T):
         if t == 0:
             c = ff[0].clamp(-STATE_MAX, STATE_MAX)
-            v = c.clone()
+            v = volts[0]
+            v.copy_(c)
         else:
-            c = (torch.trunc(c * da) + ff[t]).clamp_(-STATE_MAX, STATE_MAX)
-            r = torch.trunc(v * db)
+            c = torch.trunc(c.mul_(da)).add_(ff[t]).clamp_(-STATE_MAX, STATE_MAX)
+            v = volts[t]
+            torch.mul(volts[t - 1], db, out=v).trunc_()
+            o = spikes[t - 1]
             if layer.hard_reset:
-                r = r * (1.0 - o)
-            if layer.spike_matrix is not None:
-                r = r + o @ layer.spike_matrix
-            v = (r + c).clamp_(-STATE_MAX, STATE_MAX)
-        o = (v > layer.threshold).double()
-        spikes[t], volts[t], currents[t] = o, v, c
-    return spikes, volts, currents
+                v.mul_(1.0 - o)
+            if m is not None:
+                v.add_(o @ m)
+            v.add_(c).clamp_(-STATE_MAX, STATE_MAX)
+        torch.gt(v, layer.threshold, out=spikes[t])
+        if cur is not None:
+            cur[t] = c
+    return (spikes, volts, cur) if currents else (spikes, volts)
 
 
 def decoder_integers(ia: IntegerActor, counts: torch.Tensor):
@@ -281,7 +317,7 @@ class _BitTrueLayer(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x, weight_grad, bias_grad, lateral_grad, layer: IntegerLayer):
-        spikes, volts, _ = layer_integers(layer, x)
+        spikes, volts = layer_integers(layer, x)
         volts_float = (volts / layer.state_scale).float()
         ctx.save_for_backward(x, weight_grad, spikes, volts_float,
                               lateral_grad if lateral_grad is not None else torch.empty(0))
@@ -346,7 +382,7 @@ def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, 
     if not trace:
         return action
     with torch.no_grad():
-        states = [layer_integers(layer, s_in) for layer, s_in in
+        states = [layer_integers(layer, s_in, currents=True) for layer, s_in in
                   zip(ia.layers, [enc / (1 << STIM_BITS) if cfg.coding == "pop" else enc, *spikes[:-1]])]
     return {"obs_int": q, "stimulation": a_int, "encoder": enc, "spikes": spikes,
             "volts": [s[1] for s in states], "currents": [s[2] for s in states], "counts": counts,

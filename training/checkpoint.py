@@ -9,6 +9,9 @@ Layout (format "lisan-actor", version 1):
     env_id, step, seed   the Gymnasium id trained on, the training step of this save, the run's seed
     eval_return          the mean evaluation return at this save (NaN if none)
     toolkit_version      lisan_deploy.__version__
+    fixed_point          only in a fixed-point fine-tuned checkpoint: FixedPointConfig.to_dict(), the
+                         weight width and exponents K its integer actor was trained at (lisan-export
+                         writes exactly that integer actor)
 
 Never a pickled class: a loader rebuilds the actor from `config` and loads `state_dict` into it.
 """
@@ -22,7 +25,7 @@ import torch
 
 from lisan_deploy import __version__
 from lisan_deploy.atomic import atomic_path
-from lisan_deploy.config import ActorConfig
+from lisan_deploy.config import ActorConfig, FixedPointConfig
 from lisan_deploy.errors import LisanError, shorten
 
 from .actor import build_actor
@@ -32,8 +35,9 @@ VERSION = 1
 
 
 def actor_checkpoint(actor: torch.nn.Module, env_id: str, step: int, seed: int,
-                     eval_return: float = math.nan) -> dict:
-    return {
+                     eval_return: float = math.nan, fixed_point: FixedPointConfig | None = None) -> dict:
+    extra = {} if fixed_point is None else {"fixed_point": fixed_point.to_dict()}
+    return extra | {
         "format": FORMAT,
         "version": VERSION,
         "config": actor.config.to_dict(),
@@ -94,3 +98,13 @@ def load_actor(path: str | Path) -> tuple[torch.nn.Module, dict]:
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
             raise LisanError(f"{path}: {name} holds NaN or infinite values")
     return actor.eval(), ckpt
+
+
+def checkpoint_fixed_point(ckpt: dict, path) -> FixedPointConfig | None:
+    """The fixed-point configuration a checkpoint was fine-tuned at (None: a float checkpoint)."""
+    if ckpt.get("fixed_point") is None:
+        return None
+    try:
+        return FixedPointConfig.from_dict(ckpt["fixed_point"])
+    except (LisanError, TypeError, ValueError) as exc:
+        raise LisanError(f"{path}: damaged fixed-point configuration ({exc})") from None

@@ -11,8 +11,18 @@ from lisan_deploy.cli import count, run_main, seed
 from lisan_deploy.config import CODINGS, LATERALS, PRESETS, RESETS, preset_config
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
+from training.finetune import FineTuneMethod
 
 DEFAULT_STEPS = 1_000_000
+# Fine-tuning starts from a trained actor: small steps, no random-action phase.
+FINE_TUNE_DEFAULTS = {"actor_lr": 1e-5, "start_steps": 0, "expl_noise": 0.1}
+
+
+def bits_type(text: str) -> int:
+    value = count(2)(text)
+    if value > 8:
+        raise argparse.ArgumentTypeError(f"must lie in 2..8, got {value}")
+    return value
 
 # Actor fields that can override a preset, with their help texts.
 ACTOR_FLAGS = {
@@ -67,6 +77,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=count(0), default=0, help="torch CPU threads (0: torch's default)")
     p.add_argument("--no-obs-norm", action="store_true", help="disable the running observation normalisation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    ft = p.add_argument_group(
+        "fixed-point fine-tuning (train the integer actor itself through the bit-true forward; evaluations "
+        "are the integer actor's own returns; checkpoints record the fixed-point configuration)")
+    ft.add_argument("--fixed-point", metavar="BITS", type=bits_type, default=None,
+                    help="fine-tune at this weight width (2..8) the actor given by --init")
+    ft.add_argument("--init", metavar="ACTOR_OR_RUN", default=None,
+                    help="the trained actor to fine-tune: an actor checkpoint (.pt, e.g. examples/hopper-lisan/actor.pt "
+                         "or one from lisan-import) or a run directory (its resume.pt: critics, buffer, optimisers)")
+    ft.add_argument("--fine-tune", choices=[m.value for m in FineTuneMethod], default=FineTuneMethod.DISTILL.value,
+                    help="distill: the integer actor learns the float actor's actions on the states it visits "
+                         "itself (DAgger); td3: TD3 through the bit-true actor")
+    ft.add_argument("--critic-warmup", type=count(0), default=10_000,
+                    help="td3 from a bare actor checkpoint: steps of critic-only updates (the integer actor "
+                         "collecting with exploration noise) before actor updates begin")
     actor = p.add_argument_group("actor (override the preset)")
     for name, (typ, nargs, help_) in ACTOR_FLAGS.items():
         actor.add_argument("--" + name.replace("_", "-"), type=typ, nargs=nargs, default=None, help=help_)
@@ -104,6 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                              "changed (only --steps and --quiet)")
         trainer = resume_run(args.resume, total_steps=steps)
         print(f"resuming {args.resume} at step {trainer.step}", file=sys.stderr)
+    elif args.fixed_point is not None or args.init is not None:
+        trainer = start_fine_tune(args, argv, steps)
     else:
         overrides = {name: getattr(args, name) for name in ACTOR_FLAGS}
         if args.no_obs_norm:
@@ -120,6 +146,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"done: {trainer.step} steps, last evaluation {history[-1]['eval_return']:.1f}, best {best:.1f}; "
           f"files in {trainer.run_dir}")
     return 0
+
+
+def start_fine_tune(args, argv, steps):
+    from training.finetune import FineTuneConfig, check_fine_tunable, load_source
+    from training.td3 import TD3Config
+    from training.train import LoopConfig, RunConfig, start_run
+
+    if args.fixed_point is None or args.init is None:
+        raise LisanError("fixed-point fine-tuning needs both --fixed-point BITS and --init ACTOR_OR_RUN")
+    given = given_flags(argv)
+    actor_flags = sorted(f for f in given if f.lstrip("-").replace("-", "_") in ACTOR_FLAGS
+                         or f in ("--preset", "--no-obs-norm"))
+    if actor_flags:
+        raise LisanError(f"--init fine-tunes the given actor as it is: {', '.join(actor_flags)} cannot change it")
+    source = load_source(args.init)
+    check_fine_tunable(source.actor, args.init)
+    if "--env" in given:
+        from lisan_deploy.envs import resolve_env_id
+
+        if resolve_env_id(args.env) != source.env_id:
+            raise LisanError(f"{args.init} was trained on {source.env_id}, not {resolve_env_id(args.env)}")
+    td3 = {f: getattr(args, f) for f in TD3_HELP}
+    td3.update({k: v for k, v in FINE_TUNE_DEFAULTS.items() if "--" + k.replace("_", "-") not in given})
+    if source.td3 is not None:  # the run's buffer travels whole: keep its capacity
+        td3["buffer_size"] = max(td3["buffer_size"], int(source.td3["buffer_size"]))
+    loop = LoopConfig(env=source.env_id, total_steps=100_000 if steps is None else steps, seed=args.seed,
+                      eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                      eval_max_steps=args.eval_max_steps, threads=args.threads)
+    ft = FineTuneConfig(bits=args.fixed_point, method=args.fine_tune, source=str(args.init),
+                        critic_warmup=args.critic_warmup)
+    out = args.out or f"runs/{source.actor.config.preset}-int{args.fixed_point}-{args.fine_tune}-s{args.seed}"
+    return start_run(out, RunConfig(source.actor.config, TD3Config(**td3), loop, ft), source)
 
 
 def entry() -> int:

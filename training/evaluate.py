@@ -37,6 +37,10 @@ def torch_policy(actor: torch.nn.Module):
 
 
 def evaluate(actor: torch.nn.Module, env, episodes: int, seed: int, max_steps: int = 1000) -> EvalResult:
-    policy = torch_policy(actor)
+    return evaluate_policy(torch_policy(actor), env, episodes, seed, max_steps)
+
+
+def evaluate_policy(policy, env, episodes: int, seed: int, max_steps: int = 1000) -> EvalResult:
+    """Episodes of a numpy policy (obs -> action), such as the integer engine's `act`."""
     results = [run_episode(policy, env, seed + i, max_steps) for i in range(episodes)]
     return EvalResult(np.array([r for r, _ in results]), np.array([n for _, n in results]))

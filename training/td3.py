@@ -53,10 +53,14 @@ class TD3Config:
 
 
 class TD3Agent(nn.Module):
-    """Actor, twin critics, their target copies and optimisers."""
+    """Actor, twin critics, their target copies and optimisers.
 
-    def __init__(self, actor: nn.Module, cfg: TD3Config):
+    With `fixed_point` set, the actor and its target act through the bit-true integer forward
+    (bit_true.py): the critics judge, and the policy gradient trains, the integer actor itself."""
+
+    def __init__(self, actor: nn.Module, cfg: TD3Config, fixed_point=None):
         super().__init__()
+        self.fixed_point = fixed_point
         acfg = actor.config
         self.cfg = cfg
         self.actor = actor
@@ -68,7 +72,17 @@ class TD3Agent(nn.Module):
         self.act_limit = acfg.act_limit
         self.updates = 0
 
-    def update(self, batch: Batch) -> dict[str, float]:
+    def policy(self, actor: nn.Module, raw_obs: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """`actor`'s action on the normalised `obs` (float), or on `raw_obs` under the live actor's
+        statistics (fixed point: the observation quantizer folds the normalisation in itself)."""
+        if self.fixed_point is None:
+            return actor.policy(obs)
+        from .bit_true import bit_true_forward
+
+        return bit_true_forward(actor, raw_obs, self.fixed_point, norm=self.actor.obs_norm)
+
+    def update(self, batch: Batch, critic_only: bool = False) -> dict[str, float]:
+        """One TD3 update; `critic_only` trains the critics alone (their warm-up under a trained actor)."""
         cfg, limit = self.cfg, self.act_limit
         # Both critics and the target policy see observations normalised by the live actor's statistics.
         obs, next_obs = self.actor.obs_norm(batch.obs), self.actor.obs_norm(batch.next_obs)
@@ -77,7 +91,7 @@ class TD3Agent(nn.Module):
         # a time-limit truncation does not (the buffer stores `terminated` only).
         with torch.no_grad():
             noise = (torch.randn_like(batch.act) * cfg.target_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
-            next_act = (self.actor_target.policy(next_obs) + noise * limit).clamp(-limit, limit)
+            next_act = (self.policy(self.actor_target, batch.next_obs, next_obs) + noise * limit).clamp(-limit, limit)
             target_q = self.critic_target(next_obs, next_act).min(0).values
             target = batch.rew + cfg.gamma * (1.0 - batch.terminated) * target_q
         q = self.critic(obs, batch.act)
@@ -89,9 +103,12 @@ class TD3Agent(nn.Module):
 
         # Delayed policy update and soft (Polyak) target updates.
         self.updates += 1
-        if self.updates % cfg.policy_delay == 0:
+        if critic_only:
+            with torch.no_grad():
+                torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.tau)
+        elif self.updates % cfg.policy_delay == 0:
             self.critic.requires_grad_(False)  # Q1 is only the loss here: skip gradients for its weights
-            actor_loss = -self.critic(obs, self.actor.policy(obs), only_first=True).mean()
+            actor_loss = -self.critic(obs, self.policy(self.actor, batch.obs, obs), only_first=True).mean()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             self.critic.requires_grad_(True)

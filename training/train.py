@@ -36,7 +36,9 @@ from lisan_deploy.errors import LisanError
 from .actor import build_actor
 from .buffer import ReplayBuffer
 from .checkpoint import actor_checkpoint, load_torch_file, save_torch_atomic
-from .evaluate import evaluate
+from .evaluate import evaluate, evaluate_policy
+from .finetune import (FineTuneConfig, FineTuneMethod, IntegerBehaviour, Source, distill_update, integer_engine,
+                       teacher_of)
 from .td3 import TD3Agent, TD3Config
 
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes use seeds seed + 10000 + i
@@ -68,14 +70,19 @@ class RunConfig:
     actor: ActorConfig
     td3: TD3Config
     loop: LoopConfig
+    fine_tune: FineTuneConfig | None = None  # set: fixed-point fine-tuning of a trained actor (finetune.py)
 
     def to_dict(self) -> dict:
-        return {"actor": self.actor.to_dict(), "td3": dataclasses.asdict(self.td3), "loop": dataclasses.asdict(self.loop)}
+        d = {"actor": self.actor.to_dict(), "td3": dataclasses.asdict(self.td3), "loop": dataclasses.asdict(self.loop)}
+        if self.fine_tune is not None:
+            d["fine_tune"] = self.fine_tune.to_dict()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "RunConfig":
         td3 = dict(d["td3"], critic_hidden=tuple(d["td3"]["critic_hidden"]))
-        return cls(ActorConfig.from_dict(d["actor"]), TD3Config(**td3), LoopConfig(**d["loop"]))
+        fine_tune = FineTuneConfig(**d["fine_tune"]) if d.get("fine_tune") else None
+        return cls(ActorConfig.from_dict(d["actor"]), TD3Config(**td3), LoopConfig(**d["loop"]), fine_tune)
 
 
 def complete_actor_config(cfg: ActorConfig, env) -> ActorConfig:
@@ -84,8 +91,13 @@ def complete_actor_config(cfg: ActorConfig, env) -> ActorConfig:
     return cfg.replace(obs_dim=int(np.prod(env.observation_space.shape)), act_dim=act_dim, act_limit=limit)
 
 
+TEACHER = "teacher.pt"  # a fine-tuning run's float source actor, written at its start
+
+
 class Trainer:
-    def __init__(self, run_dir: str | Path, run: RunConfig):
+    def __init__(self, run_dir: str | Path, run: RunConfig, source: Source | None = None):
+        """`source`: the trained actor a new fine-tuning run starts from (None: a new training run, or
+        a resumed one, whose state is loaded afterwards)."""
         self.run_dir = Path(run_dir)
         self.run = run
         loop = run.loop
@@ -95,9 +107,35 @@ class Trainer:
         torch.manual_seed(loop.seed)
         self.env = make_env(self.env_id, seed=loop.seed)
         self.eval_env = make_env(self.env_id)
-        run.actor = complete_actor_config(run.actor, self.env)
-        self.agent = TD3Agent(build_actor(run.actor), run.td3)
+        self.fine_tune = ft = run.fine_tune
+        self.teacher = self.behaviour = None
+        self.warm_critics = False  # td3 fine-tuning from a bare actor: critic-only updates first
+        if ft is None:
+            run.actor = complete_actor_config(run.actor, self.env)
+            actor = build_actor(run.actor)
+        else:
+            from .bit_true import fixed_point_config
+
+            if source is None:  # resumed: the teacher was written at the start, the weights come from resume.pt
+                from .checkpoint import load_actor
+
+                teacher, _ = load_actor(self.run_dir / TEACHER)
+            else:
+                teacher = source.actor
+                run.actor = teacher.config
+                if not ft.weight_shifts:
+                    ft.weight_shifts = fixed_point_config(teacher, ft.bits).weight_shifts
+            self.teacher = teacher_of(teacher)
+            actor = build_actor(run.actor)
+            actor.load_state_dict(teacher.state_dict())
+            self.warm_critics = ft.method is FineTuneMethod.TD3 and (source is None or source.state is None) \
+                and ft.critic_warmup > 0
+        self.agent = TD3Agent(actor, run.td3, fixed_point=None if ft is None else ft.fixed_point)
+        if ft is not None:
+            self.behaviour = IntegerBehaviour(self.agent.actor, ft.fixed_point, self.env_id)
         self.buffer = ReplayBuffer(run.actor.obs_dim, run.actor.act_dim, run.td3.buffer_size)
+        if source is not None and source.state is not None and ft.method is FineTuneMethod.TD3:
+            self._continue_from(source.state)
         self.rng = np.random.default_rng(loop.seed)
         self.step = 0
         self.episodes = 0
@@ -124,6 +162,17 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
         }
 
+    def _continue_from(self, state: dict) -> None:
+        """TD3 fine-tuning from a run directory: its critics, targets, optimisers and replay buffer."""
+        self.agent.load_state_dict(state["agent"])
+        self.agent.actor_opt.load_state_dict(state["actor_opt"])
+        self.agent.critic_opt.load_state_dict(state["critic_opt"])
+        for opt, lr in ((self.agent.actor_opt, self.run.td3.actor_lr), (self.agent.critic_opt, self.run.td3.critic_lr)):
+            for group in opt.param_groups:
+                group["lr"] = lr
+        self.buffer.load_state_dict(dict(state["buffer"], capacity=self.buffer.capacity)
+                                    if state["buffer"]["size"] <= self.buffer.capacity else state["buffer"])
+
     def load_state_dict(self, s: dict) -> None:
         self.agent.load_state_dict(s["agent"])
         self.agent.actor_opt.load_state_dict(s["actor_opt"])
@@ -141,17 +190,23 @@ class Trainer:
     # -- the loop ---------------------------------------------------------------------------------
     def select_action(self) -> np.ndarray:
         limit, act_dim = self.run.actor.act_limit, self.run.actor.act_dim
-        if self.step < self.run.td3.start_steps:
+        if self.behaviour is not None:  # fine-tuning: the integer actor itself acts, never random actions
+            action = self.behaviour(self.obs)
+        elif self.step < self.run.td3.start_steps:
             return self.rng.uniform(-limit, limit, act_dim).astype(np.float32)
-        with torch.no_grad():
-            action = self.agent.actor(torch.as_tensor(self.obs, dtype=torch.float32).unsqueeze(0))[0].numpy()
+        else:
+            with torch.no_grad():
+                action = self.agent.actor(torch.as_tensor(self.obs, dtype=torch.float32).unsqueeze(0))[0].numpy()
         noise = self.rng.normal(0.0, self.run.td3.expl_noise * limit, act_dim)
         return np.clip(action + noise, -limit, limit).astype(np.float32)
 
     def reset_env(self) -> None:
         # The first reset of a run was seeded in make_env; later ones draw from the env's own generator.
         self.obs, _ = self.env.reset()
-        self.agent.actor.obs_norm.update(self.obs)
+        if self.behaviour is not None:
+            self.behaviour.refresh()  # the netlist of the weights as they are now
+        else:  # fine-tuning keeps the source's statistics: they are folded into the observation quantizer
+            self.agent.actor.obs_norm.update(self.obs)
 
     def train(self, progress: bool = True) -> list[dict]:
         from tqdm import tqdm
@@ -168,11 +223,11 @@ class Trainer:
             action = self.select_action()
             next_obs, reward, terminated, truncated, _ = self.env.step(action)
             self.buffer.add(self.obs, action, reward, next_obs, terminated)
-            self.agent.actor.obs_norm.update(next_obs)
+            if self.fine_tune is None:
+                self.agent.actor.obs_norm.update(next_obs)
             self.obs = next_obs
             self.step += 1
-            if self.step >= td3.start_steps and self.buffer.size >= td3.batch_size:
-                self.agent.update(self.buffer.sample(td3.batch_size, self.rng))
+            self.learn()
             if self.step % loop.eval_every == 0 or self.step == loop.total_steps:
                 self.evaluate_and_save()
                 bar.set_postfix(eval=f"{self.history[-1]['eval_return']:.1f}")
@@ -188,11 +243,30 @@ class Trainer:
         write_curve_plot(self.history, self.run_dir / "curve.png", f"{self.run.actor.preset} on {self.env_id}")
         return self.history
 
+    def learn(self) -> None:
+        """The update of this step, if any: TD3 (after start_steps), or with fine-tuning its method."""
+        td3, ft = self.run.td3, self.fine_tune
+        if self.buffer.size < td3.batch_size:
+            return
+        if ft is None:
+            if self.step >= td3.start_steps:
+                self.agent.update(self.buffer.sample(td3.batch_size, self.rng))
+        elif ft.method is FineTuneMethod.DISTILL:
+            distill_update(self.agent, self.buffer.sample(td3.batch_size, self.rng).obs, self.teacher, ft.fixed_point)
+        else:
+            critic_only = self.warm_critics and self.step <= ft.critic_warmup
+            self.agent.update(self.buffer.sample(td3.batch_size, self.rng), critic_only=critic_only)
+
     def evaluate_and_save(self) -> None:
-        loop = self.run.loop
+        loop, ft = self.run.loop, self.fine_tune
         actor = self.agent.actor
         actor.eval()
-        result = evaluate(actor, self.eval_env, loop.eval_episodes, loop.seed + EVAL_SEED_OFFSET, loop.eval_max_steps)
+        seed0 = loop.seed + EVAL_SEED_OFFSET
+        if ft is None:
+            result = evaluate(actor, self.eval_env, loop.eval_episodes, seed0, loop.eval_max_steps)
+        else:  # the integer actor's own returns: the engine on the netlist lisan-export writes
+            engine = integer_engine(actor, ft.fixed_point, self.env_id)
+            result = evaluate_policy(engine.act, self.eval_env, loop.eval_episodes, seed0, loop.eval_max_steps)
         actor.train()
         wall = self.wall_offset + time.perf_counter() - self.start_time
         self.history.append({
@@ -201,7 +275,8 @@ class Trainer:
             "wall_s": round(wall, 2), "steps_per_s": round(self.step / max(wall, 1e-9), 2),
         })
         write_curve_csv(self.history, self.run_dir / "curve.csv")
-        ckpt = actor_checkpoint(actor, self.env_id, self.step, loop.seed, result.mean)
+        ckpt = actor_checkpoint(actor, self.env_id, self.step, loop.seed, result.mean,
+                                fixed_point=None if ft is None else ft.fixed_point)
         save_torch_atomic(ckpt, self.run_dir / "latest.pt")
         if result.mean > self.best_return:
             self.best_return = result.mean
@@ -236,12 +311,16 @@ def write_curve_plot(history: list[dict], path: Path, title: str) -> None:
     save_figure(fig, path, dpi=120)
 
 
-def start_run(run_dir: str | Path, run: RunConfig) -> Trainer:
+def start_run(run_dir: str | Path, run: RunConfig, source: Source | None = None) -> Trainer:
+    """A new run in `run_dir`; with `source` (and run.fine_tune), fixed-point fine-tuning of it."""
     run_dir = Path(run_dir)
     if (run_dir / "resume.pt").exists() or (run_dir / "run.json").exists():
         raise LisanError(f"{run_dir} already holds a run: continue it with --resume {run_dir}")
-    trainer = Trainer(run_dir, run)  # bad names fail here, before anything is written
+    trainer = Trainer(run_dir, run, source)  # bad names fail here, before anything is written
     make_folder(run_dir)
+    if source is not None:
+        teacher = actor_checkpoint(source.actor, trainer.env_id, source.step, run.loop.seed)
+        save_torch_atomic(teacher, run_dir / TEACHER)
     write_text_atomic(run_dir / "run.json", json.dumps(trainer.run.to_dict(), indent=2))
     return trainer
 

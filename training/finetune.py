@@ -1,0 +1,157 @@
+"""Fixed-point fine-tuning: train the integer actor itself, through the bit-true forward (bit_true.py).
+
+A fine-tuning run starts from a trained float actor (an actor checkpoint, or a run directory with its
+critics, replay buffer and optimiser states in resume.pt) and trains it at a fixed-point
+configuration, the width given and the weight exponents K that post-training export picks at the
+start (held fixed, recorded in every checkpoint, used by lisan-export). Throughout:
+
+- the behaviour policy is the integer actor itself, the numpy engine on the netlist of the current
+  weights (rebuilt at every episode start), with Gaussian exploration noise (`--expl-noise`);
+- evaluations are the engine's own returns: the return of the netlist that `lisan-export` writes;
+- the observation statistics stay those of the source actor (they are folded into the observation
+  quantizer, so moving them would move every integer).
+
+Two methods, one named type:
+
+    distill  DAgger-style distillation: the float source actor (the teacher, frozen) labels the states
+             the integer actor visits, and the integer actor minimises the mean squared difference of
+             its action from the teacher's on replayed states. It learns to act as the teacher where
+             its own rounding drives it, not only where the teacher goes. No critic is used.
+    td3      TD3 with the bit-true actor and target actor. From a run directory, the critics, buffer
+             and optimisers continue; from a bare actor, the critics are warmed up first: for
+             `--critic-warmup` steps the integer actor (with exploration noise) fills the buffer and
+             only the critics and their targets are updated, then actor updates begin.
+"""
+
+from __future__ import annotations
+
+import copy
+import enum
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from lisan_deploy.config import ActorConfig, FixedPointConfig, check_config
+from lisan_deploy.errors import LisanError
+
+
+class FineTuneMethod(str, enum.Enum):
+    DISTILL = "distill"
+    TD3 = "td3"
+
+
+@dataclass
+class FineTuneConfig:
+    bits: int
+    method: FineTuneMethod = FineTuneMethod.DISTILL
+    source: str = ""               # the actor checkpoint or run directory fine-tuning started from
+    critic_warmup: int = 10_000    # td3 from a bare actor: steps of critic-only updates first
+    weight_shifts: tuple[int, ...] = ()  # the exponents K, fixed at the start (post-training export's choice)
+
+    def __post_init__(self) -> None:
+        self.method = FineTuneMethod(self.method)
+        self.weight_shifts = tuple(int(k) for k in self.weight_shifts)
+        check_config("fine-tuning configuration", [
+            (isinstance(self.bits, int) and 2 <= self.bits <= 8, f"--fixed-point must lie in 2..8, not {self.bits}"),
+            (self.critic_warmup >= 0, "critic_warmup must not be negative"),
+        ])
+
+    @property
+    def fixed_point(self) -> FixedPointConfig:
+        return FixedPointConfig(self.bits, self.weight_shifts)
+
+    def to_dict(self) -> dict:
+        return {"bits": self.bits, "method": self.method.value, "source": self.source,
+                "critic_warmup": self.critic_warmup, "weight_shifts": list(self.weight_shifts)}
+
+
+@dataclass
+class Source:
+    """Where fine-tuning starts: the float actor, and with a run directory its whole training state."""
+
+    actor: torch.nn.Module
+    env_id: str
+    step: int
+    state: dict | None     # resume.pt of a run directory (critics, buffer, optimisers), else None
+    td3: dict | None       # that run's TD3 configuration
+
+
+def load_source(path: str | Path) -> Source:
+    """An actor checkpoint (.pt) or a run directory (its resume.pt) as the start of fine-tuning."""
+    from .actor import build_actor
+    from .checkpoint import load_actor, load_torch_file
+
+    path = Path(path)
+    if path.is_dir():
+        import json
+
+        state_path = path / "resume.pt"
+        if not state_path.is_file():
+            raise LisanError(f"{path} holds no resume point (resume.pt) to fine-tune from; give an actor checkpoint "
+                             "such as its best.pt instead")
+        state = load_torch_file(state_path, "training state")
+        if state.get("format") != "lisan-train-state":
+            raise LisanError(f"{state_path}: not a lisan-deploy training state")
+        run = json.loads(state["run"]) if isinstance(state["run"], str) else state["run"]
+        cfg = ActorConfig.from_dict(run["actor"])
+        actor = build_actor(cfg)
+        actor.load_state_dict({k[len("actor."):]: v for k, v in state["agent"].items() if k.startswith("actor.")})
+        from lisan_deploy.envs import resolve_env_id
+
+        return Source(actor.eval(), resolve_env_id(run["loop"]["env"]), int(state["step"]), state, run["td3"])
+    actor, ckpt = load_actor(path)
+    if ckpt.get("fixed_point") is not None:
+        raise LisanError(f"{path} is already a fixed-point checkpoint; fine-tune from its float source")
+    return Source(actor, ckpt["env_id"], int(ckpt["step"]), None, None)
+
+
+def check_fine_tunable(actor: torch.nn.Module, path) -> None:
+    if actor.config.architecture != "spiking":
+        raise LisanError(f"{path}: --fixed-point needs a spiking actor; a {actor.config.preset} actor has no "
+                         "integer form")
+
+
+def teacher_of(actor: torch.nn.Module) -> torch.nn.Module:
+    """A frozen copy of the float source actor."""
+    return copy.deepcopy(actor).eval().requires_grad_(False)
+
+
+def distill_update(agent, obs: torch.Tensor, teacher: torch.nn.Module, fp: FixedPointConfig) -> dict[str, float]:
+    """One distillation step: the integer actor's action towards the teacher's on replayed states."""
+    from .bit_true import bit_true_forward
+
+    with torch.no_grad():
+        target = teacher(obs)
+    loss = F.mse_loss(bit_true_forward(agent.actor, obs, fp), target)
+    agent.actor_opt.zero_grad(set_to_none=True)
+    loss.backward()
+    agent.actor_opt.step()
+    agent.updates += 1
+    return {"distill_loss": loss.item()}
+
+
+class IntegerBehaviour:
+    """The integer actor as the numpy engine: the netlist of the actor's current weights."""
+
+    def __init__(self, actor, fp: FixedPointConfig, env_id: str):
+        self.actor, self.fp, self.env_id = actor, fp, env_id
+        self.engine = None
+
+    def refresh(self) -> None:
+        self.engine = integer_engine(self.actor, self.fp, self.env_id)
+
+    def __call__(self, obs):
+        return self.engine.act(obs)
+
+
+def integer_engine(actor, fp: FixedPointConfig, env_id: str):
+    """The numpy engine of the netlist that `lisan-export` writes for `actor` at `fp`."""
+    from exporters.float_spec import spec_from_actor
+    from exporters.netlist_export import build_netlist
+    from runtime.engine import Engine
+
+    net = build_netlist(spec_from_actor(actor), fp.bits, {"preset": actor.config.preset, "env_id": env_id},
+                        weight_shifts=fp.weight_shifts)
+    return Engine(net)
