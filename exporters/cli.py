@@ -42,7 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("checkpoint", help="actor checkpoint written by lisan-train or lisan-import (.pt)")
     p.add_argument("--int8", action="store_true", help="export the fixed-point model with 8-bit weights")
-    p.add_argument("--bits", type=int, default=None, help="export the fixed-point model with N-bit weights (2..8)")
+    p.add_argument("--bits", type=int, default=None,
+                   help="export the fixed-point model with N-bit weights (2..8); a checkpoint of lisan-train "
+                        "--fixed-point exports at its own width without it")
     p.add_argument("--out-dir", default=None, help="directory for the outputs (default: beside the checkpoint)")
     p.add_argument("--name", default=None, help="base name of the outputs (default: the checkpoint's stem)")
     p.add_argument("--no-onnx", action="store_true", help="write the netlist only, no integer ONNX model")
@@ -60,6 +62,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.int8 and args.bits not in (None, 8):
         raise LisanError("--int8 means --bits 8; give one of them")
+    if args.bits is not None and not 2 <= args.bits <= 8:
+        raise LisanError(f"--bits must lie in 2..8, not {args.bits}")
     bits = 8 if args.int8 else args.bits
 
     import numpy as np
@@ -67,7 +71,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from lisan_deploy.atomic import write_bytes_atomic
     from lisan_deploy.netlist import save_netlist
     from runtime.engine import Engine
-    from training.checkpoint import load_actor
+    from training.checkpoint import checkpoint_fixed_point, load_actor
 
     from lisan_deploy.rollout import rollout_observations
 
@@ -77,6 +81,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     ckpt_path = Path(args.checkpoint)
     actor, ckpt = load_actor(ckpt_path)
+    # A fixed-point checkpoint is its integer actor: the width and exponents it was trained at, exactly.
+    fixed = checkpoint_fixed_point(ckpt, ckpt_path)
+    weight_shifts = None
+    if fixed is not None:
+        if bits is not None and bits != fixed.bits:
+            raise LisanError(f"{ckpt_path} was fine-tuned at {fixed.bits} bits; --bits {bits} would export another "
+                             f"actor (give --bits {fixed.bits}, or nothing)")
+        bits, weight_shifts = fixed.bits, fixed.weight_shifts
     spec = spec_from_actor(actor)
     out_dir = Path(args.out_dir) if args.out_dir else ckpt_path.parent
     stem = ckpt_path.stem if args.name is None else args.name
@@ -94,26 +106,34 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     provenance = {"preset": spec.config.preset, "env_id": ckpt["env_id"], "checkpoint_sha256": file_sha256(ckpt_path),
                   "checkpoint": ckpt_path.name, "train_step": int(ckpt["step"])}
-    netlist = build_netlist(spec, bits, provenance)
+    if fixed is not None:
+        provenance["fine_tuned"] = fixed.to_dict()
+    netlist = build_netlist(spec, bits, provenance, weight_shifts)
 
-    # Calibration: the float actor's own rollouts unless observations are given.
+    # Calibration: the trained actor's own rollouts unless observations are given: the float actor's, or
+    # for a fixed-point checkpoint the integer actor's (the engine, which is its bit-true forward).
+    engine = Engine(netlist)
     if args.calibration_obs:
         obs = load_observations(args.calibration_obs, netlist.obs_dim)
         source = f"file {Path(args.calibration_obs).name}"
     elif args.calibration_episodes > 0:
         from training.evaluate import torch_policy
 
-        obs = rollout_observations(torch_policy(actor), ckpt["env_id"], args.calibration_episodes, args.seed,
-                                   args.max_steps)
-        source = f"{args.calibration_episodes} float-actor episodes of {ckpt['env_id']} from seed {args.seed}"
+        policy, who = (torch_policy(actor), "float-actor") if fixed is None else (engine.act, "integer-actor")
+        obs = rollout_observations(policy, ckpt["env_id"], args.calibration_episodes, args.seed, args.max_steps)
+        source = f"{args.calibration_episodes} {who} episodes of {ckpt['env_id']} from seed {args.seed}"
     else:
         raise LisanError("no calibration data: give --calibration-episodes N > 0 or --calibration-obs FILE")
-    engine = Engine(netlist)
     result = engine.run(obs)
     stats = spike_statistics(netlist, result, spec.config.hidden, source)
     from .fidelity import open_loop_fidelity
 
-    stats["fidelity_on_calibration"] = open_loop_fidelity(actor, engine, obs)
+    reference = actor
+    if fixed is not None:  # the trained actor is the bit-true one: agreement must be exact
+        from training.bit_true import BitTrueActor
+
+        reference = BitTrueActor(actor, fixed)
+    stats["fidelity_on_calibration"] = open_loop_fidelity(reference, engine, obs)
     netlist = netlist.with_meta(stats=stats)
 
     tag = f"int{bits}"
@@ -152,7 +172,8 @@ def summary_table(netlist, content_hash: str) -> str:
     f = s.get("fidelity_on_calibration")
     if f:
         agree = ", ".join(f"{r['layer']} {100 * r['agreement']:.2f}%" for r in f["layers"])
-        lines.append(f"spike agreement with the float actor: {agree}; action error mean "
+        who = "the trained bit-true actor" if netlist.provenance.get("fine_tuned") else "the float actor"
+        lines.append(f"spike agreement with {who}: {agree}; action error mean "
                      f"{f['action_error_mean']:.4f}, max {f['action_error_max']:.4f}")
     ok = "no intermediate can overflow int32" if netlist.bounds["ok"] else "OVERFLOW POSSIBLE"
     sat = ", ".join(netlist.bounds["saturating"]) or "none"

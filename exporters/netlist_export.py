@@ -11,6 +11,7 @@ from lisan_deploy import __version__
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint.bounds import analyze
 from lisan_deploy.netlist import Netlist
+from lisan_deploy.provenance import environment_versions
 
 from .float_spec import FloatActorSpec
 from .quantize import quantize_actor
@@ -32,5 +33,5 @@ def build_netlist(spec: FloatActorSpec, bits: int, provenance: dict,
     if not bounds["ok"]:
         bad = [s["stage"] for s in bounds["stages"] if not s["ok"]]
         raise LisanError(f"bound analysis: {', '.join(bad)} can overflow int32; cannot export at {bits} bits")
-    prov = dict(provenance, toolkit_version=__version__)
+    prov = dict(provenance, toolkit_version=__version__, versions=environment_versions())
     return Netlist(obs, enc, layers, dec, bits, provenance=prov, bounds=bounds)

@@ -76,13 +76,15 @@ class FloatReference:
             if not set(self.outputs) <= names:
                 raise LisanError(f"{path}: the ONNX model needs outputs {', '.join(self.outputs)}")
             check_onnx_sizes(path, self.session, netlist)
-            self.actor = None
+            self.actor = self.fixed_point = None
         else:
-            from training.checkpoint import load_actor
+            from training.checkpoint import checkpoint_fixed_point, load_actor
 
             from .netlist_export import file_sha256
 
             self.actor, ckpt = load_actor(path)
+            # A fixed-point checkpoint is compared as what it was trained as: its bit-true forward.
+            self.fixed_point = checkpoint_fixed_point(ckpt, path)
             exported_from = netlist.provenance.get("checkpoint_sha256")
             if not any_checkpoint and exported_from and file_sha256(path) != exported_from:
                 raise LisanError(f"{path} is not the checkpoint the log's netlist was exported from "
@@ -105,8 +107,13 @@ class FloatReference:
             return out[0], [np.asarray(s) for s in out[1:]]
         import torch
 
+        actor = self.actor
+        if self.fixed_point is not None:
+            from training.bit_true import BitTrueActor
+
+            actor = BitTrueActor(actor, self.fixed_point)
         with torch.no_grad():
-            tr = self.actor.trace(torch.as_tensor(obs, dtype=torch.float32))
+            tr = actor.trace(torch.as_tensor(obs, dtype=torch.float32))
         return tr["action"].numpy(), [s.numpy() for s in tr["spikes"]]
 
     def policy(self):
@@ -230,6 +237,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         float_returns = episode_returns(reference.policy(), env_id, seeds, max_steps)
         out["closed_loop"] = [{"seed": s, "logged_return": e["return"], "float_return": float(r)}
                               for s, e, r in zip(seeds, episodes, float_returns)]
+        if episodes:
+            from lisan_deploy.stats import compare_returns
+
+            out["closed_loop_statistics"] = compare_returns([e["return"] for e in episodes], float_returns)
     failures = []
     worst = min(out["layers"], key=lambda r: r["agreement"])
     if args.min_spike_agreement is not None and worst["agreement"] < args.min_spike_agreement:
@@ -248,6 +259,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"action error: mean {out['action_error_mean']:.5f}, max {out['action_error_max']:.5f}")
         for c in out.get("closed_loop", []):
             print(f"seed {c['seed']}: logged (fixed point) return {c['logged_return']:.1f}, float return {c['float_return']:.1f}")
+        if "closed_loop_statistics" in out:
+            from lisan_deploy.stats import format_comparison
+
+            print(format_comparison(out["closed_loop_statistics"], "fixed point",
+                                    "bit-true" if reference.fixed_point is not None else "float"))
         for f in failures:
             print(f"FAIL: {f}")
     if args.plot:

@@ -16,6 +16,7 @@ from mcap.writer import CompressionType, Writer
 
 from lisan_deploy import __version__
 from lisan_deploy.atomic import prepare_file_target
+from lisan_deploy.provenance import environment_versions
 
 PROFILE = "lisan-run"
 LIBRARY = f"lisan-deploy/{__version__}"
@@ -74,6 +75,7 @@ class RunLogger:
             sid = self.writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
             self.channels[topic] = self.writer.register_channel(topic, "json", sid)
         self.writer.add_metadata("lisan-run", {k: str(v) for k, v in metadata.items()})
+        self.writer.add_metadata("versions", environment_versions())
         self.writer.add_attachment(0, 0, "netlist.json", "application/json", netlist_json)
         self._closed = False
 
