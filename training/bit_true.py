@@ -27,7 +27,6 @@ as the engine does, else in float64. So float64 here computes the int32 equation
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -120,26 +119,11 @@ def _round(x: torch.Tensor) -> torch.Tensor:
     return torch.round(x)  # half to even, as np.rint
 
 
-_NO_GRAD_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
 def quantize(actor, fp: FixedPointConfig, norm=None) -> IntegerActor:
     """The integers of `actor` at `fp`, computed as exporters/quantize.py computes them (same float64
     operations in the same order, so the same integers; tests/test_bit_true.py compares them).
-
-    Without autograd the result is cached per actor until a parameter or statistic changes (torch
-    counts in-place changes in each tensor's `_version`): TD3's target actor changes every
-    policy_delay updates, not every forward."""
-    norm = actor.obs_norm if norm is None else norm
-    if torch.is_grad_enabled():
-        return _quantize(actor, fp, norm)
-    tensors = [*actor.parameters(), norm.mean, norm.var]
-    key = (fp, id(norm), tuple((id(t), t._version) for t in tensors))
-    hit = _NO_GRAD_CACHE.get(actor)
-    if hit is None or hit[0] != key:
-        hit = (key, _quantize(actor, fp, norm))
-        _NO_GRAD_CACHE[actor] = hit
-    return hit[1]
+    `norm`: the observation statistics to fold in (default the actor's own)."""
+    return _quantize(actor, fp, actor.obs_norm if norm is None else norm)
 
 
 def _quantize(actor, fp: FixedPointConfig, norm) -> IntegerActor:
@@ -344,13 +328,16 @@ def spiking_layer(layer: IntegerLayer, x: torch.Tensor) -> torch.Tensor:
 
 
 # -- the whole actor -----------------------------------------------------------------------------------
-def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, trace: bool = False):
+def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, trace: bool = False,
+                     integers: IntegerActor | None = None):
     """The integer actor's float32 action for raw observations (B, obs_dim), differentiable in the
     actor's parameters (straight through). `norm`: the observation statistics to fold in (default the
-    actor's own; TD3's target actor uses the live actor's). `trace` returns every integer as a dict."""
+    actor's own; TD3's target actor uses the live actor's). `trace` returns every integer as a dict.
+    `integers`: `quantize(actor, fp, norm)` computed earlier by a caller that knows the parameters have
+    not changed since (without autograd only: its gradient carriers belong to no graph)."""
     cfg = actor.config
     T = cfg.timesteps
-    ia = quantize(actor, fp, norm)
+    ia = quantize(actor, fp, norm) if integers is None else integers
     q = quantize_observation(ia, obs)
     a_int, enc = encoder_integers(ia, q, cfg.coding, T)
     grad = torch.is_grad_enabled()

@@ -169,7 +169,8 @@ def start_fine_tune(args, argv, steps):
             raise LisanError(f"{args.init} was trained on {source.env_id}, not {resolve_env_id(args.env)}")
     td3 = {f: getattr(args, f) for f in TD3_HELP}
     td3.update({k: v for k, v in FINE_TUNE_DEFAULTS.items() if "--" + k.replace("_", "-") not in given})
-    if source.td3 is not None:  # the run's buffer travels whole: keep its capacity
+    if source.td3 is not None:  # the run's critics continue as they are, its buffer travels whole
+        td3["critic_hidden"] = tuple(source.td3["critic_hidden"])
         td3["buffer_size"] = max(td3["buffer_size"], int(source.td3["buffer_size"]))
     loop = LoopConfig(env=source.env_id, total_steps=100_000 if steps is None else steps, seed=args.seed,
                       eval_every=args.eval_every, eval_episodes=args.eval_episodes,

@@ -56,11 +56,16 @@ class TD3Agent(nn.Module):
     """Actor, twin critics, their target copies and optimisers.
 
     With `fixed_point` set, the actor and its target act through the bit-true integer forward
-    (bit_true.py): the critics judge, and the policy gradient trains, the integer actor itself."""
+    (bit_true.py): the critics judge, and the policy gradient trains, the integer actor itself. The
+    observation statistics must then stay fixed (fine-tuning freezes them: they are folded into the
+    observation quantizer)."""
 
     def __init__(self, actor: nn.Module, cfg: TD3Config, fixed_point=None):
         super().__init__()
         self.fixed_point = fixed_point
+        # The target actor's integers, quantized once per target update (it changes every policy_delay
+        # updates). Invalidated explicitly: optimiser and lerp kernels do not bump tensor versions.
+        self._target_integers = None
         acfg = actor.config
         self.cfg = cfg
         self.actor = actor
@@ -72,14 +77,23 @@ class TD3Agent(nn.Module):
         self.act_limit = acfg.act_limit
         self.updates = 0
 
+    def load_state_dict(self, *args, **kwargs):
+        self._target_integers = None
+        return super().load_state_dict(*args, **kwargs)
+
     def policy(self, actor: nn.Module, raw_obs: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """`actor`'s action on the normalised `obs` (float), or on `raw_obs` under the live actor's
         statistics (fixed point: the observation quantizer folds the normalisation in itself)."""
         if self.fixed_point is None:
             return actor.policy(obs)
-        from .bit_true import bit_true_forward
+        from .bit_true import bit_true_forward, quantize
 
-        return bit_true_forward(actor, raw_obs, self.fixed_point, norm=self.actor.obs_norm)
+        integers = None
+        if actor is self.actor_target and not torch.is_grad_enabled():
+            if self._target_integers is None:
+                self._target_integers = quantize(actor, self.fixed_point, self.actor.obs_norm)
+            integers = self._target_integers
+        return bit_true_forward(actor, raw_obs, self.fixed_point, norm=self.actor.obs_norm, integers=integers)
 
     def update(self, batch: Batch, critic_only: bool = False) -> dict[str, float]:
         """One TD3 update; `critic_only` trains the critics alone (their warm-up under a trained actor)."""
@@ -103,6 +117,8 @@ class TD3Agent(nn.Module):
 
         # Delayed policy update and soft (Polyak) target updates.
         self.updates += 1
+        if self.updates % cfg.policy_delay == 0 and not critic_only:
+            self._target_integers = None  # the target actor moves below
         if critic_only:
             with torch.no_grad():
                 torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.tau)

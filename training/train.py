@@ -219,6 +219,9 @@ class Trainer:
         if self.history:
             bar.set_postfix(eval=f"{self.history[-1]['eval_return']:.1f}")
         self.reset_env()
+        if self.fine_tune is not None and self.step == 0 and not self.history:
+            self.evaluate_and_save()  # step 0: the post-training integer actor, where fine-tuning starts
+            save_resume_at_episode_end = True
         while self.step < loop.total_steps:
             action = self.select_action()
             next_obs, reward, terminated, truncated, _ = self.env.step(action)
