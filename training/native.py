@@ -2,20 +2,35 @@
 
 `native_recurrence()` returns the compiled module of `csrc/spiking_recurrence.cpp` (functions `forward`
 and `backward`, the same contract as `neurons.run_dynamics` and `SpikingRecurrence.backward`), or None
-when it cannot be had: no C++ compiler, a failed build, or `LISAN_NATIVE=0` in the environment. The
-build goes through `torch.utils.cpp_extension.load` and is cached by torch (under
-$TORCH_EXTENSIONS_DIR, default ~/.cache/torch_extensions) keyed by the source, so it costs about a
-minute once per machine and source version.
+when it cannot be had: no C++ compiler, a failed build, or `LISAN_NATIVE=0` in the environment.
+
+The build goes through `torch.utils.cpp_extension.load` into $TORCH_EXTENSIONS_DIR (default
+~/.cache/torch_extensions), in a folder of its own keyed by the source, so that every checkout and environment sharing that cache builds each version once.
+
+No process ever waits on a dead builder:
+
+- builders of one key serialise on an OS file lock (`fcntl.flock` on `<folder>.lock`), which the kernel
+  releases when its holder dies, however it dies (kill -9 included);
+- each build runs in a private temporary folder (`<folder>.tmp-<pid>`), so torch's own lock file (which
+  torch waits on forever) is only ever seen by its creator; the finished folder is renamed into place
+  in one step, so a folder at the final name always holds a complete build;
+- a temporary folder left by a killed builder is removed by the next one, under the lock.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import os
+import shutil
 import sys
 import warnings
 from pathlib import Path
+from typing import Iterator
 
 SOURCE = Path(__file__).with_name("csrc") / "spiking_recurrence.cpp"
+NAME = "lisan_spiking_recurrence"
+CFLAGS = ("-O3", "-march=native", "-ffp-contract=off")
 _module = None
 _tried = False
 
@@ -24,19 +39,78 @@ def native_disabled() -> bool:
     return os.environ.get("LISAN_NATIVE", "1").strip().lower() in ("0", "false", "no", "off")
 
 
-STALE_LOCK_S = 600  # a build takes about a minute; a lock this old was left by a killed process
+def build_root() -> Path:
+    """Where torch keeps JIT extensions: $TORCH_EXTENSIONS_DIR or its default (~/.cache/torch_extensions)."""
+    from torch.utils import cpp_extension
+
+    return Path(os.environ.get("TORCH_EXTENSIONS_DIR") or cpp_extension.get_default_build_root())
 
 
-def _remove_stale_lock(root: Path) -> None:
-    """torch waits forever on the build lock of a build that was killed: remove it when stale."""
-    import time
+@contextlib.contextmanager
+def build_lock(path: Path) -> Iterator[None]:
+    """An exclusive OS lock on `path` (created if missing), held for the block. The kernel drops it when
+    the holding process exits or is killed, so a waiter never waits on a dead holder."""
+    import fcntl
 
-    for lock in root.glob("*/lisan_spiking_recurrence/lock"):
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
         try:
-            if time.time() - lock.stat().st_mtime > STALE_LOCK_S:
-                lock.unlink()
-        except OSError:
-            pass
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:  # a live process is building this very kernel: wait for it, saying so
+            print(f"lisan-deploy: waiting for another process building the native spiking kernel ({path})",
+                  file=sys.stderr, flush=True)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _import_extension(name: str, path: Path):
+    import importlib.util
+
+    import torch  # noqa: F401  (the extension links against libtorch: load it first)
+
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def load_extension(source: Path | None = None, name: str = NAME, cflags=CFLAGS):
+    """Build (once per key) and import the extension `name` from `source` (default: SOURCE); raises if it
+    cannot be built."""
+    from torch.utils import cpp_extension
+
+    # ninja may be installed into this interpreter's environment without being on PATH
+    bindir = str(Path(sys.executable).parent)
+    if bindir not in os.environ.get("PATH", "").split(os.pathsep):
+        os.environ["PATH"] = bindir + os.pathsep + os.environ.get("PATH", "")
+
+    source = Path(source if source is not None else SOURCE).resolve()
+    root = build_root()
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"{name}-{hashlib.sha256(source.read_bytes()).hexdigest()[:16]}"
+    library = final / f"{name}.so"
+    if library.is_file():  # complete by construction: folders reach this name only by rename
+        return _import_extension(name, library)
+    with build_lock(root / f"{final.name}.lock"):
+        if library.is_file():  # built by the process we waited for
+            return _import_extension(name, library)
+        for stale in root.glob(f"{final.name}.tmp-*"):  # left by a killed builder (we hold the lock)
+            shutil.rmtree(stale, ignore_errors=True)
+        print("lisan-deploy: building the native spiking kernel (once per source version) ...",
+              file=sys.stderr, flush=True)
+        private = root / f"{final.name}.tmp-{os.getpid()}"
+        private.mkdir()
+        try:
+            module = cpp_extension.load(name=name, sources=[str(source)], extra_cflags=list(cflags),
+                                        build_directory=str(private), verbose=False)
+            if final.exists():  # an empty or foreign leftover at the final name
+                shutil.rmtree(final)
+            os.rename(private, final)
+        finally:
+            shutil.rmtree(private, ignore_errors=True)
+    return module
 
 
 def native_recurrence():
@@ -47,21 +121,7 @@ def native_recurrence():
     if not _tried:
         _tried = True
         try:
-            from torch.utils import cpp_extension
-
-            # ninja may be installed into this interpreter's environment without being on PATH
-            bindir = str(Path(sys.executable).parent)
-            if bindir not in os.environ.get("PATH", "").split(os.pathsep):
-                os.environ["PATH"] = bindir + os.pathsep + os.environ.get("PATH", "")
-
-            root = os.environ.get("TORCH_EXTENSIONS_DIR") or cpp_extension.get_default_build_root()
-            _remove_stale_lock(Path(root))
-            if not any(Path(root).glob("**/lisan_spiking_recurrence*.so")):
-                print("lisan-deploy: building the native spiking kernel (once per machine, about a minute)",
-                      file=sys.stderr, flush=True)
-            _module = cpp_extension.load(
-                name="lisan_spiking_recurrence", sources=[str(SOURCE)],
-                extra_cflags=["-O3", "-march=native", "-ffp-contract=off"], verbose=False)
+            _module = load_extension()
         except Exception as exc:  # no compiler, headers or ninja: the Python loop does the same work
             warnings.warn(f"native spiking kernel unavailable ({type(exc).__name__}: {exc}); "
                           "using the Python implementation", RuntimeWarning, stacklevel=2)

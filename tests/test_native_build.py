@@ -1,0 +1,98 @@
+"""Building the native kernel (training/native.py): no process ever waits on a dead builder, and the shared
+cache (~/.cache/torch_extensions) builds each source and toolchain once.
+
+The builds here compile a tiny Python extension (Python.h only, about a second) through the same code path
+as the spiking kernel, into a private $TORCH_EXTENSIONS_DIR; the builder that is killed is made to hang
+in its compiler (a `c++` wrapper that sleeps), so the kill always lands inside the build.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from _lisan_run_common import ROOT
+
+pytestmark = pytest.mark.skipif(shutil.which(os.environ.get("CXX", "c++")) is None, reason="no C++ compiler")
+
+TINY = textwrap.dedent("""\
+    #include <Python.h>
+    static struct PyModuleDef def = {PyModuleDef_HEAD_INIT, "lisan_spiking_recurrence", nullptr, -1, nullptr};
+    PyMODINIT_FUNC PyInit_lisan_spiking_recurrence(void) {
+        PyObject *m = PyModule_Create(&def);
+        PyModule_AddIntConstant(m, "VARIANT", %d);
+        return m;
+    }
+    """)
+
+DRIVER = textwrap.dedent("""\
+    import sys
+    from pathlib import Path
+    import training.native as native
+    native.SOURCE = Path(sys.argv[1])  # the tiny extension in place of the kernel, through the same path
+    print("loaded", getattr(native.native_recurrence(), "VARIANT", None))
+    """)
+
+
+def tiny_source(folder, variant: int):
+    path = folder / f"tiny{variant}.cpp"
+    path.write_text(TINY % variant)
+    return path
+
+
+def environment(cache, **extra):
+    return dict(os.environ, PYTHONPATH=str(ROOT), TORCH_EXTENSIONS_DIR=str(cache), **extra)
+
+
+def build(source, cache, timeout=120, **extra):
+    return subprocess.run([sys.executable, "-c", DRIVER, str(source)], env=environment(cache, **extra),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_a_builder_killed_mid_build_leaves_nothing_to_wait_on(tmp_path):
+    cache = tmp_path / "cache"
+    source = tiny_source(tmp_path, 1)
+    # A compiler that answers version queries and hangs on compiling: the build is stuck in it.
+    real = shutil.which(os.environ.get("CXX", "c++"))
+    hang = tmp_path / "hanging-c++"
+    hang.write_text(f'#!/bin/sh\nfor a in "$@"; do [ "$a" = "-c" ] && exec sleep 600; done\nexec {real} "$@"\n')
+    hang.chmod(0o755)
+    builder = subprocess.Popen([sys.executable, "-c", DRIVER, str(source)], env=environment(cache, CXX=str(hang)),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(cache.glob("**/*.ninja")):  # torch has taken its lock and written its build file
+            assert builder.poll() is None, builder.communicate()
+            assert time.monotonic() < deadline, "the build did not start"
+            time.sleep(0.05)
+        time.sleep(0.5)
+        assert list(cache.glob("**/lock")), "torch's build lock should be held by the hanging build"
+    finally:
+        os.killpg(builder.pid, signal.SIGKILL)  # this test's own builder and its compiler children: kill -9
+        builder.communicate()
+
+    # The next build neither waits on the dead one's lock nor finds a half-built folder.
+    res = build(source, cache, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["loaded", "1"]
+    assert not list(cache.glob("*.tmp-*")), "the dead builder's private folder is cleared"
+    assert not list(cache.glob("**/lock"))
+
+
+def test_a_live_builder_is_waited_for_and_its_build_reused(tmp_path):
+    cache = tmp_path / "cache"
+    source = tiny_source(tmp_path, 2)
+    first = build(source, cache)
+    assert first.returncode == 0, first.stderr
+    assert "building the native spiking kernel" in first.stderr
+    again = build(source, cache)
+    assert again.returncode == 0, again.stderr
+    assert again.stdout.split() == ["loaded", "2"]
+    assert "building" not in again.stderr  # built once, then imported
