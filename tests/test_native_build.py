@@ -96,3 +96,42 @@ def test_a_live_builder_is_waited_for_and_its_build_reused(tmp_path):
     assert again.returncode == 0, again.stderr
     assert again.stdout.split() == ["loaded", "2"]
     assert "building" not in again.stderr  # built once, then imported
+
+
+def test_each_source_and_toolchain_builds_once_in_a_shared_cache(tmp_path):
+    """Two checkouts (two versions of the source) and two compilers share one cache: each combination
+    builds once, in a folder of its own, says so, and is reused afterwards (not rebuilt in turn)."""
+    cache = tmp_path / "cache"
+    a, b = tiny_source(tmp_path, 3), tiny_source(tmp_path, 4)
+    real = shutil.which(os.environ.get("CXX", "c++"))
+    other = tmp_path / "other-c++"  # another compiler version (the same binary underneath)
+    other.write_text(f'#!/bin/sh\n[ "$1" = "--version" ] && {{ echo "c++ (other) 99.0.0"; exit 0; }}\nexec {real} "$@"\n')
+    other.chmod(0o755)
+    first = {}
+    for label, source, extra in [("a", a, {}), ("b", b, {}), ("a-other", a, {"CXX": str(other)})]:
+        res = build(source, cache, **extra)
+        assert res.returncode == 0, res.stderr
+        assert res.stdout.split() == ["loaded", "4" if label == "b" else "3"], res.stderr
+        assert res.stderr.count("building the native spiking kernel (once per source and toolchain)") == 1, \
+            (label, res.stderr)
+        first[label] = res
+    folders = sorted(p for p in cache.iterdir() if p.is_dir())
+    assert len(folders) == 3 and all(p.name.startswith("lisan_spiking_recurrence-") for p in folders)
+    libraries = {p: p.joinpath("lisan_spiking_recurrence.so").stat().st_mtime_ns for p in folders}
+    for source, extra in [(a, {}), (b, {}), (a, {"CXX": str(other)})]:
+        res = build(source, cache, **extra)
+        assert res.returncode == 0 and "building" not in res.stderr, res.stderr
+    assert {p: p.joinpath("lisan_spiking_recurrence.so").stat().st_mtime_ns for p in folders} == libraries
+
+
+def test_the_build_key_covers_source_and_toolchain():
+    from training.native import build_key, toolchain
+
+    tools = toolchain()
+    assert {"compiler", "torch", "python", "cflags", "cpu"} <= set(tools)
+    assert tools["compiler"]  # the compiler's own version line
+    key = build_key(b"source", tools)
+    assert key == build_key(b"source", dict(tools))
+    assert key != build_key(b"source 2", tools)
+    for field in ("compiler", "torch", "python"):
+        assert key != build_key(b"source", dict(tools, **{field: tools[field] + "x"})), field

@@ -5,7 +5,8 @@ and `backward`, the same contract as `neurons.run_dynamics` and `SpikingRecurren
 when it cannot be had: no C++ compiler, a failed build, or `LISAN_NATIVE=0` in the environment.
 
 The build goes through `torch.utils.cpp_extension.load` into $TORCH_EXTENSIONS_DIR (default
-~/.cache/torch_extensions), in a folder of its own keyed by the source, so that every checkout and environment sharing that cache builds each version once.
+~/.cache/torch_extensions), in a folder of its own keyed by the source and the toolchain (see
+`build_key`), so that every checkout and environment sharing that cache builds each version once.
 
 No process ever waits on a dead builder:
 
@@ -21,8 +22,11 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
 import os
+import platform
 import shutil
+import subprocess
 import sys
 import warnings
 from pathlib import Path
@@ -76,6 +80,47 @@ def _import_extension(name: str, path: Path):
     return module
 
 
+def compiler_version(compiler: str) -> str:
+    """The first line of `compiler --version` ('' if it cannot be run: the build will say why)."""
+    try:
+        out = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return out.strip().splitlines()[0] if out.strip() else ""
+
+
+def _cpu_model() -> str:
+    # -march=native compiles for this CPU: a cache shared across machines must not mix them
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def toolchain(cflags=CFLAGS) -> dict:
+    """Everything besides the source that decides the built library: compiler, torch, Python, CPU, flags."""
+    import torch
+    from torch.utils import cpp_extension
+
+    compiler = os.environ.get("CXX", "c++")
+    return {"compiler": compiler_version(compiler), "torch": torch.__version__,
+            "torch_cuda": str(torch.version.cuda), "torch_cxx11_abi": str(torch._C._GLIBCXX_USE_CXX11_ABI),
+            "python": sys.version, "abiflags": getattr(sys, "abiflags", ""), "machine": platform.machine(),
+            "cpu": _cpu_model(), "cflags": list(cflags),
+            "cpp_extension": hashlib.sha256(Path(cpp_extension.__file__).read_bytes()).hexdigest()[:16]}
+
+
+def build_key(source_bytes: bytes, tools: dict) -> str:
+    """The build folder's key: a hash of the source and the toolchain (`toolchain()`)."""
+    h = hashlib.sha256(source_bytes)
+    h.update(json.dumps(tools, sort_keys=True).encode())
+    return h.hexdigest()[:16]
+
+
 def load_extension(source: Path | None = None, name: str = NAME, cflags=CFLAGS):
     """Build (once per key) and import the extension `name` from `source` (default: SOURCE); raises if it
     cannot be built."""
@@ -89,7 +134,8 @@ def load_extension(source: Path | None = None, name: str = NAME, cflags=CFLAGS):
     source = Path(source if source is not None else SOURCE).resolve()
     root = build_root()
     root.mkdir(parents=True, exist_ok=True)
-    final = root / f"{name}-{hashlib.sha256(source.read_bytes()).hexdigest()[:16]}"
+    tools = toolchain(cflags)
+    final = root / f"{name}-{build_key(source.read_bytes(), tools)}"
     library = final / f"{name}.so"
     if library.is_file():  # complete by construction: folders reach this name only by rename
         return _import_extension(name, library)
@@ -98,11 +144,12 @@ def load_extension(source: Path | None = None, name: str = NAME, cflags=CFLAGS):
             return _import_extension(name, library)
         for stale in root.glob(f"{final.name}.tmp-*"):  # left by a killed builder (we hold the lock)
             shutil.rmtree(stale, ignore_errors=True)
-        print("lisan-deploy: building the native spiking kernel (once per source version) ...",
+        print("lisan-deploy: building the native spiking kernel (once per source and toolchain) ...",
               file=sys.stderr, flush=True)
         private = root / f"{final.name}.tmp-{os.getpid()}"
         private.mkdir()
         try:
+            (private / "toolchain.json").write_text(json.dumps(dict(tools, source=str(source)), indent=2) + "\n")
             module = cpp_extension.load(name=name, sources=[str(source)], extra_cflags=list(cflags),
                                         build_directory=str(private), verbose=False)
             if final.exists():  # an empty or foreign leftover at the final name
