@@ -78,3 +78,59 @@ def write_bytes_atomic(target: str | os.PathLike, data: bytes) -> None:
 
 def write_text_atomic(target: str | os.PathLike, text: str) -> None:
     write_bytes_atomic(target, text.encode("utf-8"))
+
+
+def _lock_now(fd: int) -> bool:
+    """Take an exclusive OS lock on `fd` without waiting; False if another process holds one. The kernel
+    drops the lock when its holder closes the file or dies."""
+    import fcntl
+
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
+
+
+def being_written(target: str | os.PathLike) -> bool:
+    """True if another process holds the lock of `open_exclusive` on the existing file `target`."""
+    try:
+        fd = os.open(target, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        return not _lock_now(fd)
+    finally:
+        os.close(fd)
+
+
+def refuse_existing(target: str | os.PathLike, flag: str = "--force") -> None:
+    """A one-line error if `target` exists (naming `flag`), or another process is writing it."""
+    target = Path(target)
+    if target.is_dir():
+        raise LisanError(f"{target} is a folder: give a file path")
+    if being_written(target):
+        raise LisanError(f"{target} is being written by another process: give another path")
+    if target.exists() or target.is_symlink():
+        raise LisanError(f"{target} exists: give {flag} to overwrite it, or another path")
+
+
+def open_exclusive(target: str | os.PathLike, overwrite: bool = False, flag: str = "--force"):
+    """Open `target` for writing as its one writer, for files that must be readable while written (a log
+    that a killed process leaves behind). Without `overwrite`, the file is created exclusively (O_EXCL):
+    an existing file is never replaced. Either way the writer holds an OS lock on it until it closes
+    the file or dies, and a second writer of the same path is refused in one line, never interleaved."""
+    target = prepare_file_target(target)
+    flags = os.O_WRONLY | os.O_CREAT | (0 if overwrite else os.O_EXCL)
+    try:
+        fd = os.open(target, flags, 0o666)
+    except FileExistsError:
+        refuse_existing(target, flag)
+        raise
+    except OSError as exc:
+        raise LisanError(f"cannot write {target}: {exc.strerror or exc}") from None
+    if not _lock_now(fd):
+        os.close(fd)
+        raise LisanError(f"{target} is being written by another process: give another path")
+    os.ftruncate(fd, 0)  # only now, as its one writer (overwrite=True: the user asked)
+    return os.fdopen(fd, "wb")

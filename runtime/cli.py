@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", default=None, help="MCAP log path (default: <out-dir>/run-s<seed>-<backend>.mcap)")
     p.add_argument("--out-dir", default=None, help="output folder for the default log (default: runs/<netlist stem>)")
     p.add_argument("--no-log", action="store_true", help="do not write an MCAP log")
+    p.add_argument("--force", action="store_true", help="overwrite an existing log (never done without it)")
     p.add_argument("--energy-model", default="horowitz45-int", help=f"energy model: {', '.join(ENERGY_MODELS)} or a JSON file")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -42,6 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from tqdm import tqdm
 
     from lisan_deploy import __version__
+    from lisan_deploy.atomic import refuse_existing
     from lisan_deploy.energy import load_energy_model
     from lisan_deploy.envs import make_env, resolve_env_id
     from lisan_deploy.netlist import read_netlist
@@ -51,6 +53,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .mcap_log import RunLogger
 
     path = Path(args.netlist)
+    log_path = None
+    if not args.no_log:
+        out_dir = Path(args.out_dir) if args.out_dir else Path("runs") / path.name.replace(".netlist.json", "")
+        log_path = Path(args.log) if args.log else out_dir / f"run-s{args.seed}-{args.backend}.mcap"
+        if not args.force:  # before the work; RunLogger's exclusive creation is what guarantees it
+            refuse_existing(log_path)
     netlist, chash, raw = read_netlist(path)  # one read: the log attaches these very bytes
     env_id = resolve_env_id(args.env or netlist.provenance["env_id"])
     env = make_env(env_id)
@@ -63,14 +71,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     seeds = list(range(args.seed, args.seed + args.episodes))
 
     logger = None
-    log_path = None
-    if not args.no_log:
-        out_dir = Path(args.out_dir) if args.out_dir else Path("runs") / path.name.replace(".netlist.json", "")
-        log_path = Path(args.log) if args.log else out_dir / f"run-s{args.seed}-{args.backend}.mcap"
+    if log_path is not None:
         meta = {"netlist_content_hash": chash, "env_id": env_id, "seed": args.seed, "episodes": args.episodes,
                 "max_steps": args.max_steps, "backend": args.backend, "toolkit_version": __version__,
                 "energy_model": model["name"], "netlist_file": path.name}
-        logger = RunLogger(log_path, raw, meta)
+        logger = RunLogger(log_path, raw, meta, overwrite=args.force)
     bar = tqdm(total=args.episodes * args.max_steps, disable=args.quiet or args.json, unit="step",
                desc=f"{env_id} {args.backend}", mininterval=0.5)
     # Ctrl-C sets a flag that the loop reads between steps, so it never lands inside a log write.

@@ -15,7 +15,7 @@ import orjson
 from mcap.writer import CompressionType, Writer
 
 from lisan_deploy import __version__
-from lisan_deploy.atomic import prepare_file_target
+from lisan_deploy.atomic import open_exclusive
 from lisan_deploy.provenance import environment_versions
 
 PROFILE = "lisan-run"
@@ -62,11 +62,15 @@ SCHEMAS = {
 
 
 class RunLogger:
-    """Writes one run. Use as a context manager: the file is finished on exit, Ctrl-C included."""
+    """Writes one run. Use as a context manager: the file is finished on exit, Ctrl-C included.
 
-    def __init__(self, path: str | Path, netlist_json: bytes, metadata: dict[str, str]):
-        self.path = prepare_file_target(path)
-        self._file = open(self.path, "wb")
+    The file is written in place (a killed run leaves its complete chunks readable at the path given), as
+    its one writer: an existing file is refused unless `overwrite`, and a second writer of the same path
+    is refused while this one holds it (`lisan_deploy.atomic.open_exclusive`)."""
+
+    def __init__(self, path: str | Path, netlist_json: bytes, metadata: dict[str, str], overwrite: bool = False):
+        self.path = Path(path)
+        self._file = open_exclusive(self.path, overwrite=overwrite)
         # Small chunks: a killed run loses at most one chunk (about a second of simulated time).
         self.writer = Writer(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
         self.writer.start(profile=PROFILE, library=LIBRARY)
