@@ -38,6 +38,7 @@ def summarize(log) -> dict:
             rates.setdefault(layer["name"], []).append(layer["count"] / (layer["timesteps"] * layer["neurons"]))
     return {
         "file": str(log.path), "bytes": log.size, "complete": log.complete, "problem": log.problem,
+        "recovered": None if log.complete else log.recovered(),
         "profile": log.profile, "library": log.library, "compression": sorted(log.compression), "chunks": log.chunks,
         "time_span_s": [min(times) / 1e9, max(times) / 1e9] if times else None,
         "channels": channels, "attachments": sorted(log.attachments), "metadata": log.metadata,
@@ -47,13 +48,13 @@ def summarize(log) -> dict:
 
 
 def print_summary(s: dict) -> None:
-    state = "complete" if s["complete"] else f"TRUNCATED ({s['problem'] or 'no footer'}): complete chunks recovered"
+    state = "complete" if s["complete"] else f"TRUNCATED ({s['problem'] or 'no footer'}); recovered {s['recovered']}"
     print(f"{s['file']}: {s['bytes']} bytes, {state}")
     print(f"profile {s['profile']!r}, library {s['library']!r}, {s['chunks']} chunks, compression "
           f"{', '.join(s['compression']) or 'none'}")
     if s["time_span_s"]:
         print(f"time span {s['time_span_s'][0]:.3f} .. {s['time_span_s'][1]:.3f} s (simulated)")
-    print("channels:")
+    print("channels:" if s["channels"] else "channels: none")
     for c in s["channels"]:
         print(f"  {c['topic']:<10} {c['messages']:>7} messages  schema {c['schema']} ({c['encoding']})")
     print(f"attachments: {', '.join(s['attachments']) or 'none'}")
@@ -113,8 +114,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         for ts, m in log.messages.get(args.topic, []):
             print(json.dumps({"log_time": ts, "message": m}))
         return 0
-    log.require_lisan()
-    log.checked_netlist()  # a log without its netlist, or naming another one, cannot be reported on
+    if log.complete or log.channels:  # else cut inside its first chunk: report what it holds
+        log.require_lisan()
+    if log.complete or "netlist.json" in log.attachments:
+        log.checked_netlist()  # a log without its netlist, or naming another one, cannot be reported on
     s = summarize(log)
     if args.json:
         print(json.dumps(s, indent=2))

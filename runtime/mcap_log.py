@@ -81,6 +81,7 @@ class RunLogger:
         self.writer.add_metadata("lisan-run", {k: str(v) for k, v in metadata.items()})
         self.writer.add_metadata("versions", environment_versions())
         self.writer.add_attachment(0, 0, "netlist.json", "application/json", netlist_json)
+        self._file.flush()  # on disk now: a run killed before its first chunk still leaves its netlist
         self._closed = False
 
     def write(self, topic: str, log_time_ns: int, message: dict) -> None:

@@ -1,7 +1,10 @@
 """Reading a lisan-run MCAP log record by record, so that a truncated file gives what it holds.
 
 The reader walks the file linearly (CRCs checked), decompresses each chunk, and stops at the first
-incomplete record: a log whose writer was killed yields every complete chunk and `complete=False`.
+incomplete record: a log whose writer was killed yields every complete chunk and `complete=False`. A
+file cut anywhere after its magic bytes is a truncated MCAP file, not an unreadable one: it yields what
+it holds (perhaps only the header, metadata and netlist attachment, if it was cut inside its first
+chunk; perhaps nothing), and `recovered()` says what that is.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from pathlib import Path
 from lisan_deploy.errors import LisanError
 
 MAGIC = b"\x89MCAP0\r\n"
+PROFILE = "lisan-run"
 
 
 @dataclass
@@ -31,6 +35,27 @@ class RunLog:
     metadata: dict = field(default_factory=dict)     # name -> dict
     compression: set = field(default_factory=set)
     chunks: int = 0
+    header: bool = False  # the header record was read
+
+    @property
+    def is_lisan(self) -> bool:
+        """Written by lisan-run (its profile, or its metadata in a copy made by another tool)."""
+        return self.profile == PROFILE or PROFILE in self.metadata
+
+    def recovered(self) -> str:
+        """What a truncated file still holds, in words: 'header, metadata lisan-run, ..., 0 messages'."""
+        parts = ["header"] if self.header else []
+        parts += [f"metadata {name}" for name in self.metadata]
+        parts += [f"attachment {name}" for name in self.attachments]
+        n = sum(len(m) for m in self.messages.values())
+        parts.append(f"{n} messages in {self.chunks} complete chunks" if n else "no messages")
+        return ", ".join(parts) if self.header else "nothing (cut inside the header)"
+
+    def truncated_note(self) -> str:
+        """One line for a report on a truncated log ('' if complete)."""
+        if self.complete:
+            return ""
+        return f"{self.path} is TRUNCATED (no footer: its writer was killed); recovered {self.recovered()}"
 
     def topic(self, name: str) -> list[dict]:
         return [m for _, m in self.messages.get(name, [])]
@@ -40,6 +65,11 @@ class RunLog:
         return self.metadata.get("lisan-run", {})
 
     def require_lisan(self) -> None:
+        """A one-line error unless this is a lisan-run log holding steps to report on."""
+        if not self.complete and not self.channels and (self.is_lisan or not self.metadata):
+            # cut inside its first chunk (schemas and channels travel in it): nothing to report on
+            raise LisanError(f"{self.path}: TRUNCATED inside its first chunk (killed in its first seconds); "
+                             f"recovered {self.recovered()}")
         if "lisan-run" not in self.metadata or "/step" not in {c[0] for c in self.channels.values()}:
             raise LisanError(f"{self.path}: an MCAP file, but not a lisan-run log (no lisan-run metadata or /step channel)")
 
@@ -83,7 +113,10 @@ def read_run_log(path: str | Path) -> RunLog:
     if size == 0:
         raise LisanError(f"{path}: empty file")
     with open(path, "rb") as f:
-        if f.read(len(MAGIC)) != MAGIC:
+        magic = f.read(len(MAGIC))
+        if magic != MAGIC:
+            if size < len(MAGIC) and MAGIC.startswith(magic):  # cut inside the magic itself
+                return RunLog(path, size, problem="EndOfFile: cut inside the magic bytes")
             raise LisanError(f"{path}: not an MCAP file (bad magic)")
         f.seek(0)
         log = RunLog(path, size)
@@ -105,7 +138,7 @@ def read_run_log(path: str | Path) -> RunLog:
         try:
             for rec in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
                 if isinstance(rec, Header):
-                    log.profile, log.library = rec.profile, rec.library
+                    log.profile, log.library, log.header = rec.profile, rec.library, True
                 elif isinstance(rec, Chunk):
                     log.chunks += 1
                     log.compression.add(rec.compression or "none")
@@ -117,6 +150,4 @@ def read_run_log(path: str | Path) -> RunLog:
                     handle(rec)
         except (McapError, EOFError, struct.error, ValueError, KeyError) as exc:
             log.problem = f"{type(exc).__name__}: {str(exc)[:120]}".rstrip(": ")
-    if not log.complete and not log.channels:
-        raise LisanError(f"{path}: not a readable MCAP file ({log.problem or 'no records'})")
     return log

@@ -202,7 +202,7 @@ def bad(runs, tmp_path_factory):
 BAD_LOGS = {
     "missing file": ("missing.mcap", "not found"),
     "empty file": ("empty.mcap", "empty file"),
-    "no complete chunk": ("head.mcap", "not a readable MCAP file"),
+    "no complete chunk": ("head.mcap", "TRUNCATED inside its first chunk"),  # lisan-inspect: a report, exit 1
     "not MCAP": ("NETLIST", "not an MCAP file"),
     "another tool's MCAP": ("foreign.mcap", "not a lisan-run log"),
     "no netlist attachment": ("no_attachment.mcap", "no netlist attachment"),
@@ -241,6 +241,8 @@ def test_copy_of_a_good_log_is_accepted(bad, runs, capsys):
 @pytest.mark.parametrize("case", list(BAD_LOGS))
 def test_bad_log_is_a_one_line_error(bad, runs, capsys, prog, case):
     name, fragment = BAD_LOGS[case]
+    if prog == "lisan-inspect" and case == "no complete chunk":
+        pytest.skip("lisan-inspect reports a truncated log (tests/test_truncated_logs.py)")
     argv = [_path(bad, runs, name)] + (["--against", runs.ex.ckpt] if prog == "lisan-verify" else [])
     res = call(capsys, prog, argv)
     assert_one_line_error(res, prog, fragment)
@@ -253,7 +255,7 @@ def test_bad_logs_as_subprocesses(bad, runs):
                    "verify no attachment": ("lisan-verify", bad / "no_attachment.mcap", "--against", runs.ex.ckpt),
                    "verify wrong hash": ("lisan-verify", bad / "wrong_hash.mcap", "--against", runs.ex.onnx)},
                   cwd=bad)
-    assert_one_line_error(res["inspect head"], "lisan-inspect", "not a readable MCAP file")
+    assert res["inspect head"].returncode == 1 and "TRUNCATED" in res["inspect head"].stdout, res["inspect head"].stderr
     assert_one_line_error(res["inspect foreign"], "lisan-inspect", "not a lisan-run log")
     assert_one_line_error(res["verify no attachment"], "lisan-verify", "no netlist attachment")
     assert_one_line_error(res["verify wrong hash"], "lisan-verify", "metadata names netlist")
