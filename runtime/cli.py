@@ -49,7 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from lisan_deploy.netlist import read_netlist
 
     from .backends import make_backend
-    from .closed_loop import run_episodes
+    from .closed_loop import RunInterrupted, run_episodes
     from .mcap_log import RunLogger
 
     path = Path(args.netlist)
@@ -82,10 +82,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     import signal
 
     interrupted = []
+    stopped = None  # RunInterrupted: Ctrl-C between two steps
     previous = signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
     try:
         summaries = run_episodes(backend, env, seeds, args.max_steps, model, logger, bar.update,
                                  stop_requested=lambda: bool(interrupted))
+    except RunInterrupted as exc:
+        stopped, summaries = exc, exc.summaries
+        if logger is not None:  # recorded in the log itself: its lisan-run metadata names the episodes asked for
+            logger.add_metadata("interrupted", {"finished_episodes": str(len(summaries)),
+                                                "requested_episodes": str(args.episodes),
+                                                "cut_episode": str(exc.episode), "cut_at_step": str(exc.step)})
     finally:
         signal.signal(signal.SIGINT, previous)
         bar.close()
@@ -95,19 +102,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = {"netlist": str(path), "netlist_content_hash": chash, "env_id": env_id, "backend": args.backend,
               "energy_model": model["name"], "log": str(log_path) if log_path else None,
               "episodes": [s.to_dict() for s in summaries],
-              "mean_return": float(np.mean([s.ret for s in summaries]))}
+              "mean_return": float(np.mean([s.ret for s in summaries])) if summaries else None,
+              "interrupted": stopped is not None}
+    code = 130 if stopped is not None else 0  # the shell's code for SIGINT, as before
+    if stopped is not None:
+        print(f"lisan-run: interrupted after {len(summaries)} of {args.episodes} episode(s) (episode "
+              f"{stopped.episode} cut at step {stopped.step}, not counted)"
+              + (f"; the log is complete: {log_path}" if log_path else ""), file=sys.stderr)
     if args.json:
         print(json.dumps(report, indent=2))
-        return 0
+        return code
     print(f"{'episode':>7} {'seed':>5} {'return':>10} {'length':>7} {'spikes/action':>14} {'SynOps/action':>14} "
           f"{'energy/episode':>15}")
     for s in summaries:
         print(f"{s.episode:>7} {s.seed:>5} {s.ret:>10.1f} {s.length:>7} {s.spikes_per_action:>14.1f} "
               f"{s.synops_per_action:>14.0f} {s.energy_nj / 1000:>12.3f} uJ")
-    print(f"mean return {report['mean_return']:.1f} over {len(summaries)} episode(s) [{model['name']}]")
+    if summaries:
+        print(f"mean return {report['mean_return']:.1f} over {len(summaries)} episode(s) [{model['name']}]"
+              + (f" (interrupted: {len(summaries)} of {args.episodes})" if stopped is not None else ""))
+    else:
+        print("no episode finished")
     if log_path:
         print(f"log: {log_path}")
-    return 0
+    return code
 
 
 def entry() -> int:

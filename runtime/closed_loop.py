@@ -52,12 +52,22 @@ def step_counts(netlist, result, energy_model: dict, rows: list[dict] | None = N
     return {"synops": synops, "macs": macs, "energy_pj": float(energy), "counts": counts}
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C between two steps: `summaries` are the episodes finished before it, `step` the steps done
+    in the episode it cut short."""
+
+    def __init__(self, summaries: list, episode: int, step: int):
+        super().__init__(f"interrupted at step {step} of episode {episode}")
+        self.summaries, self.episode, self.step = summaries, episode, step
+
+
 def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger=None, progress=None,
                  stop_requested=None):
     """Run one episode per seed; returns a list of EpisodeSummary. `logger`: a runtime.mcap_log.RunLogger.
 
-    `stop_requested()` is polled between steps; when it turns true the run raises KeyboardInterrupt
-    there, never inside a write, so the caller can finish the log cleanly.
+    `stop_requested()` is polled between steps; when it turns true the run raises RunInterrupted (a
+    KeyboardInterrupt carrying the finished episodes) there, never inside a write, so the caller can
+    report them and finish the log cleanly.
     """
     netlist = backend.netlist
     dt_ns = int(round(getattr(env.unwrapped, "dt", 0.01) * 1e9))
@@ -101,13 +111,15 @@ def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger
             clock += 1
             if progress is not None:
                 progress(1)
-            if stop_requested is not None and stop_requested():
-                raise KeyboardInterrupt
             if terminated or truncated:
                 break
+            if stop_requested is not None and stop_requested():
+                raise RunInterrupted(summaries, episode, steps)
         summary = EpisodeSummary(episode, int(seed), total, steps, bool(terminated), spikes, synops, macs,
                                  energy_pj / 1000.0)
         if logger is not None:
             logger.write("/episode", clock * dt_ns, dict(summary.to_dict(), energy_model=energy_model["name"]))
         summaries.append(summary)
+        if stop_requested is not None and stop_requested() and episode + 1 < len(seeds):
+            raise RunInterrupted(summaries, episode + 1, 0)
     return summaries

@@ -39,6 +39,7 @@ def summarize(log) -> dict:
     return {
         "file": str(log.path), "bytes": log.size, "complete": log.complete, "problem": log.problem,
         "recovered": None if log.complete else log.recovered(),
+        "interrupted": log.metadata.get("interrupted"),
         "profile": log.profile, "library": log.library, "compression": sorted(log.compression), "chunks": log.chunks,
         "time_span_s": [min(times) / 1e9, max(times) / 1e9] if times else None,
         "channels": channels, "attachments": sorted(log.attachments), "metadata": log.metadata,
@@ -49,6 +50,10 @@ def summarize(log) -> dict:
 
 def print_summary(s: dict) -> None:
     state = "complete" if s["complete"] else f"TRUNCATED ({s['problem'] or 'no footer'}); recovered {s['recovered']}"
+    if s["interrupted"]:
+        i = s["interrupted"]
+        state += (f"; INTERRUPTED (Ctrl-C) after {i.get('finished_episodes', '?')} of "
+                  f"{i.get('requested_episodes', '?')} episodes")
     print(f"{s['file']}: {s['bytes']} bytes, {state}")
     print(f"profile {s['profile']!r}, library {s['library']!r}, {s['chunks']} chunks, compression "
           f"{', '.join(s['compression']) or 'none'}")

@@ -89,6 +89,10 @@ class RunLogger:
         data = orjson.dumps(message)
         self.writer.add_message(self.channels[topic], log_time_ns, data, log_time_ns)
 
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        """A metadata record written now (after the messages so far), e.g. "interrupted" on Ctrl-C."""
+        self.writer.add_metadata(name, {k: str(v) for k, v in values.items()})
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True

@@ -116,3 +116,31 @@ def test_ctrl_c_finishes_the_log(stopped):
     res = run("lisan-inspect", path, cwd=ex.dir)
     assert res.returncode == 0, res.stderr
     assert "complete" in res.stdout.splitlines()[0] and "TRUNCATED" not in res.stdout
+
+
+def test_ctrl_c_reports_the_finished_episodes_and_marks_the_log(stopped):
+    ex, logs, results, _ = stopped
+    rc, out, err = results["int"]
+    path = logs["int"]
+    log = read_mcap(path)
+    finished = [json.loads(data) for topic, *_, data in log.messages if topic == "/episode"]
+    assert len(finished) >= 2
+    # The table of the finished episodes, their mean and the log's path, as a run that ends prints them.
+    lines = out.splitlines()
+    assert lines[0].split()[:3] == ["episode", "seed", "return"], out
+    rows = [line.split() for line in lines[1:1 + len(finished)]]
+    assert [(int(r[0]), int(r[1]), float(r[2]), int(r[3])) for r in rows] == \
+           [(e["episode"], e["seed"], round(e["return"], 1), e["length"]) for e in finished]
+    assert f"over {len(finished)} episode(s)" in out and "interrupted" in out
+    assert f"log: {path}" in out
+    assert f"interrupted after {len(finished)} of 200 episode(s)" in err
+    # The log says so itself (its lisan-run metadata still names the 200 episodes asked for) ...
+    assert log.metadata["lisan-run"]["episodes"] == "200"
+    mark = log.metadata["interrupted"]
+    assert mark["finished_episodes"] == str(len(finished)) and mark["requested_episodes"] == "200"
+    assert int(mark["cut_episode"]) == len(finished)
+    # ... and lisan-inspect shows it, in words and in --json.
+    res = run("lisan-inspect", path, cwd=ex.dir)
+    assert f"INTERRUPTED (Ctrl-C) after {len(finished)} of 200 episodes" in res.stdout.splitlines()[0], res.stdout
+    s = json.loads(run("lisan-inspect", path, "--json", cwd=ex.dir).stdout)
+    assert s["interrupted"]["finished_episodes"] == str(len(finished))
