@@ -214,6 +214,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     log = read_run_log(args.log)
     log.require_lisan()
+    if not log.complete:  # the report stands on what was recovered; the exit code is that of the checks
+        print(f"lisan-verify: warning: {log.truncated_note()}", file=sys.stderr)
     doc, chash = check_hashes(log)
     try:
         netlist = Netlist.from_dict(doc)

@@ -180,10 +180,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         log = read_run_log(args.log)
         log.require_lisan()
+        if not log.complete:  # measured on what was recovered; the exit code is unchanged
+            print(f"lisan-energy: warning: {log.truncated_note()}", file=sys.stderr)
         if log.run_metadata.get("netlist_content_hash") != chash:
             raise LisanError(f"{args.log} is a run of another netlist (content hash differs)")
         stages, per_step, episodes = measured_counts(netlist, log)
-        source = f"measured on {len(per_step)} steps of {args.log}"
+        source = f"measured on {len(per_step)} steps of {args.log}" + ("" if log.complete else " (TRUNCATED)")
     else:
         if "stages" not in netlist.stats:
             raise LisanError(f"{args.netlist} has no calibration statistics: give --log")

@@ -23,7 +23,8 @@ def cuts(tmp_path_factory):
     chunk = summary.chunk_indexes[0]
     attachment = summary.attachment_indexes[0]
     offsets = {"first chunk": chunk.chunk_start_offset + chunk.chunk_length // 2,
-               "attachment": attachment.offset + attachment.length // 2, "header": 12, "magic": 5}
+               "attachment": attachment.offset + attachment.length // 2, "header": 12, "magic": 5,
+               "after a chunk": chunk.chunk_start_offset + chunk.chunk_length + 10}
     paths = {}
     for name, offset in offsets.items():
         paths[name] = d / f"cut-in-{name.replace(' ', '-')}.mcap"
@@ -37,6 +38,8 @@ def test_a_log_cut_inside_its_first_chunk_is_truncated_not_unreadable(cuts):
     cases["json"] = ("lisan-inspect", paths["first chunk"], "--json")
     res = run_all(cases, cwd=d)
     for name in paths:
+        if name == "after a chunk":
+            continue
         r = res[name]
         assert r.returncode == 1, (name, r.returncode, r.stderr)
         assert "Traceback" not in r.stderr and "error" not in r.stderr, r.stderr
@@ -67,3 +70,25 @@ def test_tools_that_need_messages_say_the_log_is_truncated(cuts):
 
 def error_line(res):
     return res.stderr.strip().splitlines()[-1]
+
+
+def test_verify_and_energy_on_a_truncated_log_say_so_and_keep_their_results(cuts):
+    runs, d, paths = cuts
+    path = paths["after a chunk"]
+    res = run_all({"verify": ("lisan-verify", path, "--against", runs.ex.onnx, "--json"),
+                   "energy": ("lisan-energy", runs.ex.netlist, "--log", path, "--json"),
+                   "energy text": ("lisan-energy", runs.ex.netlist, "--log", path),
+                   "verify complete": ("lisan-verify", runs.numpy, "--against", runs.ex.onnx)}, cwd=d)
+    steps = sum(e["length"] for e in runs.report["episodes"])
+    for name, prog in [("verify", "lisan-verify"), ("energy", "lisan-energy"), ("energy text", "lisan-energy")]:
+        r = res[name]
+        assert r.returncode == 0, (name, r.stderr)  # documented: the exit code is that of the checks
+        lines = [line for line in r.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and lines[0].startswith(f"{prog}: warning: {path} is TRUNCATED"), r.stderr
+        assert "messages in 1 complete chunks" in lines[0]
+    v = json.loads(res["verify"].stdout)
+    assert v["complete_log"] is False and v["steps"] == steps  # every step was in the complete chunk
+    assert all(layer["agreement"] == 1.0 for layer in v["layers"])
+    e = json.loads(res["energy"].stdout)
+    assert e["source"].endswith("(TRUNCATED)") and f"measured on {steps} steps" in e["source"]
+    assert "TRUNCATED" not in res["verify complete"].stderr and res["verify complete"].returncode == 0
