@@ -16,9 +16,19 @@ def run_main(prog: str, main: Callable[[Sequence[str] | None], int | None], argv
     """Run `main(argv)`; a LisanError or a missing file becomes `prog: error: ...` on stderr and exit 2."""
     try:
         code = main(argv)
+        sys.stdout.flush()  # a broken pipe shows here, inside the handlers, not at interpreter exit
     except LisanError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `lisan-inspect ... | head`: the reader left; stop quietly, as cat does
+        import os
+
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout at exit
+        except (OSError, ValueError):
+            pass
+        return 141  # 128 + SIGPIPE, what the shell reports for a command killed by a broken pipe
     except FileNotFoundError as exc:
         print(f"{prog}: error: no such file: {exc.filename}", file=sys.stderr)
         return 2

@@ -37,6 +37,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_netlist_path(path: Path) -> None:
+    """One-line errors that say what was given instead of a netlist (a folder, an ONNX model, a binary)."""
+    if path.is_dir():
+        raise LisanError(f"{path} is a folder: give the netlist file written by lisan-export --int8 "
+                         "(<name>.int8.netlist.json)")
+    if not path.is_file():
+        return  # read_netlist: "netlist not found"
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    try:
+        head.decode("utf-8")
+        text = True
+    except UnicodeDecodeError as exc:
+        text = exc.start >= len(head) - 3  # a character cut at the end of the sample is still text
+    if path.suffix.lower() == ".onnx" or not text:
+        what = "an ONNX model" if path.suffix.lower() == ".onnx" else "a binary file"
+        raise LisanError(f"{path} is {what}, not a netlist: give the netlist, and for the integer ONNX model "
+                         f"--backend onnx [--onnx {path}]")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import numpy as np
@@ -44,15 +64,16 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from lisan_deploy import __version__
     from lisan_deploy.atomic import refuse_existing
-    from lisan_deploy.energy import load_energy_model
     from lisan_deploy.envs import make_env, resolve_env_id
     from lisan_deploy.netlist import read_netlist
 
     from .backends import make_backend
     from .closed_loop import RunInterrupted, run_episodes
+    from .energy_cli import load_model
     from .mcap_log import RunLogger
 
     path = Path(args.netlist)
+    check_netlist_path(path)
     log_path = None
     if not args.no_log:
         out_dir = Path(args.out_dir) if args.out_dir else Path("runs") / path.name.replace(".netlist.json", "")
@@ -67,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise LisanError(f"{path.name} maps {netlist.obs_dim} observations to {netlist.act_dim} actions, but {env_id} "
                          f"has {obs_dim} and {act_dim}")
     backend = make_backend(args.backend, netlist, chash, path, args.onnx)
-    model = load_energy_model(args.energy_model)
+    model = load_model(args.energy_model)
     seeds = list(range(args.seed, args.seed + args.episodes))
 
     logger = None

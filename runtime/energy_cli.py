@@ -35,6 +35,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def load_model(name_or_path: str) -> dict:
+    """`load_energy_model`, with a missing file called missing (not 'unknown energy model')."""
+    from pathlib import Path
+
+    from lisan_deploy.energy import load_energy_model
+    from lisan_deploy.errors import LisanError
+
+    path = Path(name_or_path)
+    if name_or_path not in ENERGY_MODELS and not path.is_file():
+        if path.is_dir():
+            raise LisanError(f"energy model {path} is a folder: give a JSON file or one of {', '.join(ENERGY_MODELS)}")
+        if path.suffix or len(path.parts) > 1:  # meant as a file
+            raise LisanError(f"energy model file not found: {path} (or name one of {', '.join(ENERGY_MODELS)})")
+    return load_energy_model(name_or_path)
+
+
 def measured_counts(netlist, log) -> tuple[list[dict], np.ndarray, list[int]]:
     """Per-stage means per inference from the logged rasters; SynOps per step; episode of each step."""
     from lisan_deploy.synops import count_per_sample, projections
@@ -163,12 +179,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.plot:
         check_writable(args.plot)
-    from lisan_deploy.energy import load_energy_model
     from lisan_deploy.errors import LisanError
     from lisan_deploy.netlist import read_netlist
 
     netlist, chash, _ = read_netlist(args.netlist)
-    model = load_energy_model(args.model)
+    model = load_model(args.model)
     rate = args.control_rate
     if rate is None:
         from lisan_deploy.envs import make_env

@@ -1,0 +1,61 @@
+"""Errors that say what was actually given (issue 12, rough edge 12): a netlist to lisan-export, a folder or an
+ONNX model as lisan-run's netlist, a missing energy-model file, and a closed pipe (`lisan-inspect | head`)."""
+
+import subprocess
+import sys
+
+import pytest
+
+from _lisan_run_common import MODULES, assert_one_line_error, env_vars, logged_runs, run_all
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    runs = logged_runs(tmp_path_factory)
+    ex = runs.ex
+    d = tmp_path_factory.mktemp("misleading")
+    (d / "a-folder").mkdir()
+    cases = {
+        "export netlist": ("lisan-export", ex.netlist, "--int8", "--out-dir", d / "out"),
+        "run folder": ("lisan-run", d / "a-folder", "--no-log"),
+        "run onnx": ("lisan-run", ex.onnx, "--no-log"),
+        "energy model missing": ("lisan-energy", ex.netlist, "--model", "nope.json"),
+        "run energy model missing": ("lisan-run", ex.netlist, "--no-log", "--energy-model", "nope.json"),
+        "energy model unknown": ("lisan-energy", ex.netlist, "--model", "nope"),
+    }
+    return runs, d, run_all(cases, cwd=d)
+
+
+EXPECTED = {
+    "export netlist": ("lisan-export", "is a lisan netlist, not an actor checkpoint", "lisan-run"),
+    "run folder": ("lisan-run", "a-folder is a folder", "netlist file"),
+    "run onnx": ("lisan-run", "is an ONNX model, not a netlist", "--backend onnx"),
+    "energy model missing": ("lisan-energy", "energy model file not found: nope.json"),
+    "run energy model missing": ("lisan-run", "energy model file not found: nope.json"),
+    "energy model unknown": ("lisan-energy", "unknown energy model 'nope'"),
+}
+
+
+@pytest.mark.parametrize("case", list(EXPECTED))
+def test_errors_name_what_was_given(results, case):
+    prog, *fragments = EXPECTED[case]
+    line = assert_one_line_error(results[2][case], prog, *fragments)
+    assert results[2][case].returncode == 2
+    assert "Python objects" not in line and "not found" not in line.replace("file not found", "")
+
+
+@pytest.mark.parametrize("buffered", [False, True])
+def test_inspect_into_a_closed_pipe_stops_quietly(results, buffered):
+    runs, d, _ = results
+    env = env_vars()
+    if buffered:
+        env.pop("PYTHONUNBUFFERED")  # stdout block-buffered, as in a user's shell pipe
+    p = subprocess.Popen([sys.executable, "-m", MODULES["lisan-inspect"], str(runs.numpy), "--topic", "/step"],
+                         cwd=d, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    first = p.stdout.readline()  # `| head -1`: read a line, then close the pipe
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    p.wait(timeout=60)
+    assert first.startswith(b'{"log_time": 0'), first
+    assert err == "", err  # no "error: Broken pipe", no "Exception ignored"
+    assert p.returncode == 141
