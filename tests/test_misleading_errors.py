@@ -1,6 +1,8 @@
 """Errors that say what was actually given (issue 12, rough edge 12): a netlist to lisan-export, a folder or an
 ONNX model as lisan-run's netlist, a missing energy-model file, and a closed pipe (`lisan-inspect | head`)."""
 
+import fcntl
+import os
 import subprocess
 import sys
 
@@ -50,10 +52,14 @@ def test_inspect_into_a_closed_pipe_stops_quietly(results, buffered):
     env = env_vars()
     if buffered:
         env.pop("PYTHONUNBUFFERED")  # stdout block-buffered, as in a user's shell pipe
+    read_end, write_end = os.pipe()
+    fcntl.fcntl(write_end, fcntl.F_SETPIPE_SZ, 4096)  # the output (~60 KB) cannot all fit before we close
     p = subprocess.Popen([sys.executable, "-m", MODULES["lisan-inspect"], str(runs.numpy), "--topic", "/step"],
-                         cwd=d, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    first = p.stdout.readline()  # `| head -1`: read a line, then close the pipe
-    p.stdout.close()
+                         cwd=d, env=env, stdout=write_end, stderr=subprocess.PIPE)
+    os.close(write_end)
+    reader = os.fdopen(read_end, "rb")
+    first = reader.readline()  # `| head -1`: read a line, then close the pipe
+    reader.close()
     err = p.stderr.read().decode()
     p.wait(timeout=60)
     assert first.startswith(b'{"log_time": 0'), first
