@@ -18,7 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="lisan-inspect",
         description="Summarise a lisan-run MCAP log: channels, message counts, schemas, time span, compression, "
                     "completeness, episode returns, firing rate per layer, SynOps and energy per episode.")
-    p.add_argument("log", help="MCAP file written by lisan-run")
+    p.add_argument("log", help="MCAP file written by lisan-run (any other MCAP file: a generic summary)")
     p.add_argument("--topic", default=None, help="print this channel's messages as JSON lines (like `mcap cat`)")
     p.add_argument("--plot", default=None, help="write a PNG of actions, rewards and firing rates over time")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -33,7 +33,7 @@ def summarize(log) -> dict:
     channels = [{"topic": topic, "messages": counts.get(topic, 0), "encoding": enc,
                  "schema": log.schemas.get(sid, ("?",))[0]} for topic, enc, sid in log.channels.values()]
     rates = {}
-    for m in log.topic("/spikes"):
+    for m in log.topic("/spikes") if log.is_lisan else []:
         for layer in m["layers"]:
             rates.setdefault(layer["name"], []).append(layer["count"] / (layer["timesteps"] * layer["neurons"]))
     return {
@@ -43,7 +43,8 @@ def summarize(log) -> dict:
         "profile": log.profile, "library": log.library, "compression": sorted(log.compression), "chunks": log.chunks,
         "time_span_s": [min(times) / 1e9, max(times) / 1e9] if times else None,
         "channels": channels, "attachments": sorted(log.attachments), "metadata": log.metadata,
-        "episodes": log.topic("/episode"),
+        "lisan_run_log": log.is_lisan,
+        "episodes": log.topic("/episode") if log.is_lisan else [],
         "firing_rate": {name: float(np.mean(r)) for name, r in rates.items()},
     }
 
@@ -55,10 +56,13 @@ def print_summary(s: dict) -> None:
         state += (f"; INTERRUPTED (Ctrl-C) after {i.get('finished_episodes', '?')} of "
                   f"{i.get('requested_episodes', '?')} episodes")
     print(f"{s['file']}: {s['bytes']} bytes, {state}")
+    if not s["lisan_run_log"]:
+        print("not a lisan-run log: the generic summary (channels, schemas, message counts, time span)")
     print(f"profile {s['profile']!r}, library {s['library']!r}, {s['chunks']} chunks, compression "
           f"{', '.join(s['compression']) or 'none'}")
     if s["time_span_s"]:
-        print(f"time span {s['time_span_s'][0]:.3f} .. {s['time_span_s'][1]:.3f} s (simulated)")
+        print(f"time span {s['time_span_s'][0]:.3f} .. {s['time_span_s'][1]:.3f} s"
+              + (" (simulated)" if s["lisan_run_log"] else " (log time)"))
     print("channels:" if s["channels"] else "channels: none")
     for c in s["channels"]:
         print(f"  {c['topic']:<10} {c['messages']:>7} messages  schema {c['schema']} ({c['encoding']})")
@@ -117,12 +121,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise LisanError(f"no channel {args.topic!r} in {args.log} (channels: "
                              f"{', '.join(c[0] for c in log.channels.values())})")
         for ts, m in log.messages.get(args.topic, []):
+            if isinstance(m, (bytes, bytearray, memoryview)):  # not JSON (another program's encoding)
+                import base64
+
+                m = {"base64": base64.b64encode(bytes(m)).decode("ascii")}
             print(json.dumps({"log_time": ts, "message": m}))
         return 0
-    if log.complete or log.channels:  # else cut inside its first chunk: report what it holds
-        log.require_lisan()
-    if log.complete or "netlist.json" in log.attachments:
-        log.checked_netlist()  # a log without its netlist, or naming another one, cannot be reported on
+    if log.is_lisan:  # another program's MCAP file gets the generic part of the summary
+        if log.complete or log.channels:  # else cut inside its first chunk: report what it holds
+            log.require_lisan()
+        if log.complete or "netlist.json" in log.attachments:
+            log.checked_netlist()  # a log without its netlist, or naming another one, cannot be reported on
     s = summarize(log)
     if args.json:
         print(json.dumps(s, indent=2))

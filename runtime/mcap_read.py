@@ -128,7 +128,14 @@ def read_run_log(path: str | Path) -> RunLog:
                 log.channels[rec.id] = (rec.topic, rec.message_encoding, rec.schema_id)
             elif isinstance(rec, Message):
                 topic, encoding, _ = log.channels[rec.channel_id]
-                data = json.loads(rec.data) if encoding == "json" else rec.data
+                data = rec.data
+                if encoding == "json":
+                    try:
+                        data = json.loads(rec.data)
+                    except ValueError:  # UnicodeDecodeError included
+                        if log.profile == PROFILE:
+                            raise  # a lisan-run log's messages are JSON: the file is damaged from here
+                        data = bytes(rec.data)  # another program's: kept as it is
                 log.messages.setdefault(topic, []).append((rec.log_time, data))
             elif isinstance(rec, Attachment):
                 log.attachments[rec.name] = (rec.media_type, rec.data)

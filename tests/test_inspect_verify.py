@@ -241,8 +241,8 @@ def test_copy_of_a_good_log_is_accepted(bad, runs, capsys):
 @pytest.mark.parametrize("case", list(BAD_LOGS))
 def test_bad_log_is_a_one_line_error(bad, runs, capsys, prog, case):
     name, fragment = BAD_LOGS[case]
-    if prog == "lisan-inspect" and case == "no complete chunk":
-        pytest.skip("lisan-inspect reports a truncated log (tests/test_truncated_logs.py)")
+    if prog == "lisan-inspect" and case in ("no complete chunk", "another tool's MCAP"):
+        pytest.skip("lisan-inspect reports on it (tests/test_truncated_logs.py, test_bad_logs_as_subprocesses)")
     argv = [_path(bad, runs, name)] + (["--against", runs.ex.ckpt] if prog == "lisan-verify" else [])
     res = call(capsys, prog, argv)
     assert_one_line_error(res, prog, fragment)
@@ -252,11 +252,25 @@ def test_bad_log_is_a_one_line_error(bad, runs, capsys, prog, case):
 def test_bad_logs_as_subprocesses(bad, runs):
     res = run_all({"inspect head": ("lisan-inspect", bad / "head.mcap"),
                    "inspect foreign": ("lisan-inspect", bad / "foreign.mcap", "--json"),
+                   "inspect foreign text": ("lisan-inspect", bad / "foreign.mcap"),
+                   "inspect foreign topic": ("lisan-inspect", bad / "foreign.mcap", "--topic", "/foo"),
                    "verify no attachment": ("lisan-verify", bad / "no_attachment.mcap", "--against", runs.ex.ckpt),
                    "verify wrong hash": ("lisan-verify", bad / "wrong_hash.mcap", "--against", runs.ex.onnx)},
                   cwd=bad)
     assert res["inspect head"].returncode == 1 and "TRUNCATED" in res["inspect head"].stdout, res["inspect head"].stderr
-    assert_one_line_error(res["inspect foreign"], "lisan-inspect", "not a lisan-run log")
+    foreign = res["inspect foreign"]  # another program's MCAP file: the generic summary
+    assert foreign.returncode == 0, foreign.stderr
+    summary = json.loads(foreign.stdout)
+    assert summary["lisan_run_log"] is False and summary["complete"] is True
+    assert summary["profile"] == "ros2" and summary["library"] == "another-tool"
+    assert summary["channels"] == [{"topic": "/foo", "messages": 3, "encoding": "json", "schema": "Foo"}]
+    assert summary["time_span_s"] == [0.0, 2e-9] and summary["episodes"] == []
+    text = res["inspect foreign text"]
+    assert text.returncode == 0 and "not a lisan-run log: the generic summary" in text.stdout, text.stderr
+    assert "/foo" in text.stdout and "3 messages" in text.stdout and "schema Foo (json)" in text.stdout
+    topic = res["inspect foreign topic"]
+    assert topic.returncode == 0 and [json.loads(line)["message"] for line in topic.stdout.splitlines()] == \
+        [{"x": 1}] * 3
     assert_one_line_error(res["verify no attachment"], "lisan-verify", "no netlist attachment")
     assert_one_line_error(res["verify wrong hash"], "lisan-verify", "metadata names netlist")
 
