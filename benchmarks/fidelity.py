@@ -3,7 +3,7 @@
     python benchmarks/fidelity.py --checkpoint examples/hopper-lisan/actor.pt --bits 8 4 \\
         --fine-tuned runs/hopper-int8/best.pt runs/hopper-int4/best.pt          # post-training and fine-tuned
     python benchmarks/fidelity.py --popsan ../shared/external/popsan-halfcheetah --bits 8 6 4
-    options: --episodes 100 (seeds 0..N-1) --json out.json
+    options: --episodes 100 --first-seed 0 (seeds 0..99) --json out.json
 
 Rows: the float actor; its post-training export at each --bits (the exporter's choice of everything);
 each --fine-tuned checkpoint (a fixed-point checkpoint of lisan-train --fixed-point, run as the netlist
@@ -41,7 +41,8 @@ def main() -> int:
     src.add_argument("--popsan", help="the float actor: a folder with PopSAN's actor_state_dict.pt and obs_normalization.json")
     p.add_argument("--bits", type=int, nargs="*", default=[8, 6, 4], help="post-training export widths to measure")
     p.add_argument("--fine-tuned", nargs="*", default=[], help="fixed-point checkpoints fine-tuned from this actor")
-    p.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (seeds 0..N-1)")
+    p.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (seeds S..S+N-1)")
+    p.add_argument("--first-seed", type=int, default=0, help="S, the first episode's seed")
     p.add_argument("--max-steps", type=int, default=1000, help="step cap per episode")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = p.parse_args()
@@ -66,13 +67,13 @@ def main() -> int:
         if checkpoint_fixed_point(ckpt, args.checkpoint) is not None:
             raise SystemExit(f"{args.checkpoint} is a fixed-point checkpoint: give its float source as --checkpoint")
         env_id, name = ckpt["env_id"], f"{actor.config.preset} {ckpt['env_id']} ({args.checkpoint})"
-    seeds = list(range(args.episodes))
+    seeds = list(range(args.first_seed, args.first_seed + args.episodes))
     obs = rollout_observations(torch_policy(actor), env_id, 1, 1000, 1000)
     float_returns = episode_returns(torch_policy(actor), env_id, seeds, args.max_steps)
-    result = {"actor": name, "env_id": env_id, "seeds": [0, args.episodes - 1], "versions": environment_versions(),
+    result = {"actor": name, "env_id": env_id, "seeds": [seeds[0], seeds[-1]], "versions": environment_versions(),
               "float_returns": float_returns.tolist(), "float_return_mean": float(float_returns.mean()), "rows": []}
     print(versions_line())
-    print(f"{name}: float return {float_returns.mean():.1f} over seeds 0..{args.episodes - 1}", flush=True)
+    print(f"{name}: float return {float_returns.mean():.1f} over seeds {seeds[0]}..{seeds[-1]}", flush=True)
     print(f"{'integer actor':<34} {'return [95% CI]':>24} {'of float [95% CI]':>24} {'catastrophes':>13}  "
           "spike agreement per layer   action err", flush=True)
 
