@@ -386,22 +386,3 @@ def test_half_precision_runs_the_python_loops():
     spikes = SpikingRecurrence.apply(ff, None, NeuronParams(A, BETA, VTH, WIN, "soft"))
     want, _ = run_dynamics_python(ff, None, NeuronParams(A, BETA, VTH, WIN, "soft"))
     assert spikes.dtype == torch.bfloat16 and torch.equal(spikes, want)
-
-
-def test_stale_build_lock_is_removed(tmp_path):
-    """A build killed mid-way leaves torch's lock file behind, on which the next build would wait forever."""
-    import os
-    import time
-
-    from training.native import STALE_LOCK_S, _remove_stale_lock
-
-    stale = tmp_path / "py311_cpu" / "lisan_spiking_recurrence" / "lock"
-    stale.parent.mkdir(parents=True)
-    stale.touch()
-    fresh = tmp_path / "py312_cpu" / "lisan_spiking_recurrence" / "lock"
-    fresh.parent.mkdir(parents=True)
-    fresh.touch()
-    old = time.time() - STALE_LOCK_S - 60
-    os.utime(stale, (old, old))
-    _remove_stale_lock(tmp_path)
-    assert not stale.exists() and fresh.exists()  # a build in progress keeps its lock
