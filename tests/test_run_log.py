@@ -165,4 +165,5 @@ def test_numpy_and_onnx_logs_are_identical_but_for_the_backend(runs, log):
     ma, mb = dict(log.metadata["lisan-run"]), dict(other.metadata["lisan-run"])
     assert (ma.pop("backend"), mb.pop("backend")) == ("numpy", "onnx")
     assert ma == mb
-    assert set(log.metadata) == set(other.metadata) == {"lisan-run"}
+    assert set(log.metadata) == set(other.metadata) == {"lisan-run", "versions"}  # docs/mcap-log.md
+    assert log.metadata["versions"] == other.metadata["versions"]  # one environment ran both
