@@ -98,6 +98,8 @@ FLAGS = [
     # TD3
     "--actor-lr", "--critic-lr", "--batch-size", "--gamma", "--tau", "--policy-delay", "--buffer-size",
     "--expl-noise", "--target-noise", "--noise-clip", "--start-steps",
+    # fixed-point fine-tuning
+    "--fixed-point", "--init", "--fine-tune", "--critic-warmup",
 ]
 
 

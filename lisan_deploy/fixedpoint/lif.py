@@ -20,7 +20,7 @@ The soft reset subtracts the decayed threshold R = round(Vth_float * scale * bet
 both are a product of the previous spikes with one matrix, W_N - diag(R).
 
 div_trunc rounds toward zero; sat clips to +-(2^19 - 1) (arith.py). All integers are int32; the
-bound analysis (exporters/bounds.py) proves that no intermediate leaves int32. W x(t) is computed
+bound analysis (lisan_deploy/fixedpoint/bounds.py) proves that no intermediate leaves int32. W x(t) is computed
 as a float matrix product, which is exact because every partial sum is an integer below 2^24
 (float32) or 2^53 (float64, used when the bound analysis cannot prove 2^24).
 """
