@@ -141,6 +141,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                           eval_max_steps=args.eval_max_steps, threads=args.threads)
         out = args.out or f"runs/{args.preset}-{args.env}-s{args.seed}"
         trainer = start_run(out, RunConfig(actor_cfg, td3_cfg, loop))
+        if loop.total_steps <= td3_cfg.start_steps:
+            print(f"lisan-train: warning: --steps {loop.total_steps} is not above --start-steps {td3_cfg.start_steps}: "
+                  "every action is random and no update happens (the actor stays as initialised)", file=sys.stderr)
     history = trainer.train(progress=not args.quiet)
     best = max(h["eval_return"] for h in history)
     print(f"done: {trainer.step} steps, last evaluation {history[-1]['eval_return']:.1f}, best {best:.1f}; "

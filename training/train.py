@@ -142,6 +142,7 @@ class Trainer:
         self.history: list[dict] = []
         self.best_return = -math.inf
         self.wall_offset = 0.0  # wall time of earlier sessions of a resumed run
+        self.resume_step = None  # the step of the last resume point written or loaded
         self.obs = None
 
     # -- state that survives an interruption ------------------------------------------------------
@@ -180,6 +181,7 @@ class Trainer:
         self.agent.updates = s["updates"]
         self.buffer.load_state_dict(s["buffer"])
         self.step, self.episodes = s["step"], s["episodes"]
+        self.resume_step = self.step
         self.history = json.loads(s["history"])
         self.best_return = s["best_return"]
         self.wall_offset = s["wall_s"]
@@ -211,7 +213,7 @@ class Trainer:
     def train(self, progress: bool = True) -> list[dict]:
         from tqdm import tqdm
 
-        loop, td3 = self.run.loop, self.run.td3
+        loop = self.run.loop
         self.start_time = time.perf_counter()
         save_resume_at_episode_end = False
         bar = tqdm(total=loop.total_steps, initial=self.step, disable=not progress, unit="step",
@@ -222,6 +224,30 @@ class Trainer:
         if self.fine_tune is not None and self.step == 0 and not self.history:
             self.evaluate_and_save()  # step 0: the post-training integer actor, where fine-tuning starts
             save_resume_at_episode_end = True
+        try:
+            self._loop(bar, save_resume_at_episode_end)
+        except KeyboardInterrupt:
+            bar.close()
+            self._report_interruption()
+            raise
+        bar.close()
+        write_curve_plot(self.history, self.run_dir / "curve.png", f"{self.run.actor.preset} on {self.env_id}")
+        return self.history
+
+    def _report_interruption(self) -> None:
+        """Ctrl-C: draw the curve so far and say what --resume will redo (resume.pt waits for an episode end)."""
+        import sys
+
+        write_curve_plot(self.history, self.run_dir / "curve.png", f"{self.run.actor.preset} on {self.env_id}")
+        if self.resume_step is None:
+            what = "no resume point yet: --resume starts this run again from step 0"
+        else:
+            what = (f"the resume point (resume.pt) is at step {self.resume_step}: --resume redoes the "
+                    f"{self.step - self.resume_step} steps after it")
+        print(f"lisan-train: interrupted at step {self.step}; {what}", file=sys.stderr)
+
+    def _loop(self, bar, save_resume_at_episode_end: bool) -> None:
+        loop = self.run.loop
         while self.step < loop.total_steps:
             action = self.select_action()
             next_obs, reward, terminated, truncated, _ = self.env.step(action)
@@ -240,11 +266,9 @@ class Trainer:
                 self.episodes += 1
                 if save_resume_at_episode_end:
                     save_torch_atomic(self.state_dict(), self.run_dir / "resume.pt")
+                    self.resume_step = self.step
                     save_resume_at_episode_end = False
                 self.reset_env()
-        bar.close()
-        write_curve_plot(self.history, self.run_dir / "curve.png", f"{self.run.actor.preset} on {self.env_id}")
-        return self.history
 
     def learn(self) -> None:
         """The update of this step, if any: TD3 (after start_steps), or with fine-tuning its method."""
@@ -362,5 +386,12 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise LisanError(f"{state_path}: damaged training state ({type(exc).__name__}: {str(exc)[:100]})") from None
     if total_steps is not None:
+        # The checkpoints and curve may run ahead of resume.pt (it waits for an episode end): count them too.
+        reached = max([trainer.step, *(int(h["step"]) for h in trainer.history)])
+        if (run_dir / "latest.pt").exists():
+            reached = max(reached, int(load_torch_file(run_dir / "latest.pt").get("step", 0)))
+        if total_steps < reached:
+            raise LisanError(f"--steps {total_steps} is below the {reached} steps {run_dir} has already trained; "
+                             f"give a total of at least {reached}")
         write_text_atomic(run_dir / "run.json", json.dumps(trainer.run.to_dict(), indent=2))
     return trainer
