@@ -23,7 +23,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", default=None, help="environment (short name or Gymnasium id); default: the netlist's")
     p.add_argument("--episodes", type=count(1), default=1, help="number of episodes")
     p.add_argument("--seed", type=seed, default=0, help="seed of the first episode (then seed+1, ...)")
-    p.add_argument("--max-steps", type=count(1), default=1000, help="step cap per episode")
+    p.add_argument("--max-steps", type=count(1), default=1000,
+                   help="step cap per episode (an environment's own limit, Hopper-v5's 1000, caps it further)")
     p.add_argument("--backend", choices=["numpy", "onnx"], default="numpy",
                    help="numpy: runtime engine; onnx: the integer ONNX model through onnxruntime")
     p.add_argument("--onnx", default=None, help="integer ONNX model for --backend onnx (default: beside the netlist)")
@@ -57,6 +58,44 @@ def check_netlist_path(path: Path) -> None:
                          f"--backend onnx [--onnx {path}]")
 
 
+def env_limit(env) -> int | None:
+    """The environment's own episode limit (its TimeLimit, e.g. 1000 steps for Hopper-v5), if it has one."""
+    spec = getattr(env, "spec", None)
+    limit = getattr(spec, "max_episode_steps", None) if spec is not None else None
+    return int(limit) if limit else None
+
+
+def capped_max_steps(env, env_id: str, max_steps: int) -> int:
+    """`--max-steps`, capped at the environment's own limit, saying so in one stderr line when it is."""
+    limit = env_limit(env)
+    if limit is not None and max_steps > limit:
+        print(f"lisan-run: note: --max-steps {max_steps} is above {env_id}'s own limit of {limit} steps per episode: "
+              f"episodes end at {limit}", file=sys.stderr)
+        return limit
+    return max_steps
+
+
+class Progress:
+    """The progress bar: over steps (episodes x the step cap) when the environment has an episode limit, a
+    terminated episode moving the bar to that episode's end so that the bar ends full; over episodes when
+    it has none (a step cap the environment never reaches would give an absurd ETA)."""
+
+    def __init__(self, tqdm, episodes: int, steps_per_episode: int | None, disable: bool, desc: str):
+        self.per_episode = steps_per_episode
+        total, unit = (episodes * steps_per_episode, "step") if steps_per_episode else (episodes, "episode")
+        self.bar = tqdm(total=total, unit=unit, desc=desc, disable=disable, mininterval=0.5)
+
+    def step(self, n: int = 1) -> None:
+        if self.per_episode:
+            self.bar.update(n)
+
+    def episode(self, steps: int) -> None:
+        self.bar.update(self.per_episode - steps if self.per_episode else 1)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import numpy as np
@@ -87,6 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if (obs_dim, act_dim) != (netlist.obs_dim, netlist.act_dim):
         raise LisanError(f"{path.name} maps {netlist.obs_dim} observations to {netlist.act_dim} actions, but {env_id} "
                          f"has {obs_dim} and {act_dim}")
+    max_steps = capped_max_steps(env, env_id, args.max_steps)
     backend = make_backend(args.backend, netlist, chash, path, args.onnx)
     model = load_model(args.energy_model)
     seeds = list(range(args.seed, args.seed + args.episodes))
@@ -94,11 +134,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     logger = None
     if log_path is not None:
         meta = {"netlist_content_hash": chash, "env_id": env_id, "seed": args.seed, "episodes": args.episodes,
-                "max_steps": args.max_steps, "backend": args.backend, "toolkit_version": __version__,
+                "max_steps": max_steps, "backend": args.backend, "toolkit_version": __version__,
                 "energy_model": model["name"], "netlist_file": path.name}
         logger = RunLogger(log_path, raw, meta, overwrite=args.force)
-    bar = tqdm(total=args.episodes * args.max_steps, disable=args.quiet or args.json, unit="step",
-               desc=f"{env_id} {args.backend}", mininterval=0.5)
+    progress = Progress(tqdm, args.episodes, max_steps if env_limit(env) is not None else None,
+                        disable=args.quiet or args.json, desc=f"{env_id} {args.backend}")
     # Ctrl-C sets a flag that the loop reads between steps, so it never lands inside a log write.
     import signal
 
@@ -106,8 +146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     stopped = None  # RunInterrupted: Ctrl-C between two steps
     previous = signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
     try:
-        summaries = run_episodes(backend, env, seeds, args.max_steps, model, logger, bar.update,
-                                 stop_requested=lambda: bool(interrupted))
+        summaries = run_episodes(backend, env, seeds, max_steps, model, logger, progress.step,
+                                 stop_requested=lambda: bool(interrupted), episode_done=progress.episode)
     except RunInterrupted as exc:
         stopped, summaries = exc, exc.summaries
         if logger is not None:  # recorded in the log itself: its lisan-run metadata names the episodes asked for
@@ -116,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                 "cut_episode": str(exc.episode), "cut_at_step": str(exc.step)})
     finally:
         signal.signal(signal.SIGINT, previous)
-        bar.close()
+        progress.close()
         if logger is not None:
             logger.close()  # Ctrl-C included: the file is finished and readable
     env.close()

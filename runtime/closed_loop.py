@@ -62,8 +62,11 @@ class RunInterrupted(KeyboardInterrupt):
 
 
 def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger=None, progress=None,
-                 stop_requested=None):
+                 stop_requested=None, episode_done=None):
     """Run one episode per seed; returns a list of EpisodeSummary. `logger`: a runtime.mcap_log.RunLogger.
+
+    `progress(1)` is called after every step, `episode_done(steps)` after every finished episode (with
+    its length: a bar over steps moves to the episode's end when it terminates early).
 
     `stop_requested()` is polled between steps; when it turns true the run raises RunInterrupted (a
     KeyboardInterrupt carrying the finished episodes) there, never inside a write, so the caller can
@@ -120,6 +123,8 @@ def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger
         if logger is not None:
             logger.write("/episode", clock * dt_ns, dict(summary.to_dict(), energy_model=energy_model["name"]))
         summaries.append(summary)
+        if episode_done is not None:
+            episode_done(steps)
         if stop_requested is not None and stop_requested() and episode + 1 < len(seeds):
             raise RunInterrupted(summaries, episode + 1, 0)
     return summaries
