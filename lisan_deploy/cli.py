@@ -14,6 +14,7 @@ from .errors import LisanError
 
 def run_main(prog: str, main: Callable[[Sequence[str] | None], int | None], argv: Sequence[str] | None = None) -> int:
     """Run `main(argv)`; a LisanError or a missing file becomes `prog: error: ...` on stderr and exit 2."""
+    quiet_mujoco_log()
     try:
         code = main(argv)
         sys.stdout.flush()  # a broken pipe shows here, inside the handlers, not at interpreter exit
@@ -40,6 +41,56 @@ def run_main(prog: str, main: Callable[[Sequence[str] | None], int | None], argv
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
     return int(code or 0)
+
+
+def _no_mujoco_log_file(mujoco) -> None:
+    """MuJoCo's default log handler appends every warning to MUJOCO_LOG.TXT in the working directory (and
+    prints it): keep the console line, drop the file. MuJoCo >= 3.4 has mjLogConfig (`logto_file`);
+    older versions get a warning callback that prints what the default handler would have printed."""
+    config_type = getattr(mujoco, "MjLogConfig", None)
+    if config_type is not None:
+        config = config_type.get()
+        config.logto_file = False
+        config.set()
+    elif hasattr(mujoco, "set_mju_user_warning"):
+        mujoco.set_mju_user_warning(lambda msg: print(f"WARNING: {msg}", file=sys.stderr))
+
+
+class _AfterMujocoImport:
+    """A meta-path finder that configures mujoco right after its first import (importing it up front would
+    cost every command, lisan-inspect included, a third of a second)."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "mujoco":
+            return None
+        import importlib.util
+
+        sys.meta_path.remove(self)  # once; and so that find_spec below finds the real package
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        loader, exec_module = spec.loader, spec.loader.exec_module
+
+        def exec_then_configure(module):
+            exec_module(module)
+            try:
+                _no_mujoco_log_file(module)
+            except Exception:  # never let the log setting stop a command
+                pass
+
+        loader.exec_module = exec_then_configure
+        return spec
+
+
+def quiet_mujoco_log() -> None:
+    """No MUJOCO_LOG.TXT in the user's working directory from any command (now, or when mujoco is imported)."""
+    if "mujoco" in sys.modules:
+        try:
+            _no_mujoco_log_file(sys.modules["mujoco"])
+        except Exception:
+            pass
+    elif not any(isinstance(f, _AfterMujocoImport) for f in sys.meta_path):
+        sys.meta_path.insert(0, _AfterMujocoImport())
 
 
 SEED_LIMIT = 2 ** 63  # seeds travel in MCAP metadata and JSON messages as 64-bit integers

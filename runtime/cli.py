@@ -21,6 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("netlist", help="netlist JSON written by lisan-export --int8")
     p.add_argument("--env", default=None, help="environment (short name or Gymnasium id); default: the netlist's")
+    p.add_argument("--any-env-version", action="store_true",
+                   help="allow another version of the netlist's environment (--env Hopper-v4 for a Hopper-v5 netlist)")
     p.add_argument("--episodes", type=count(1), default=1, help="number of episodes")
     p.add_argument("--seed", type=seed, default=0, help="seed of the first episode (then seed+1, ...)")
     p.add_argument("--max-steps", type=count(1), default=1000,
@@ -56,6 +58,22 @@ def check_netlist_path(path: Path) -> None:
         what = "an ONNX model" if path.suffix.lower() == ".onnx" else "a binary file"
         raise LisanError(f"{path} is {what}, not a netlist: give the netlist, and for the integer ONNX model "
                          f"--backend onnx [--onnx {path}]")
+
+
+def check_env_version(env_id: str, netlist_env: str, name: str) -> None:
+    """Another version of the netlist's environment (Hopper-v4 for a Hopper-v5 netlist: other dynamics,
+    other rewards) is refused unless --any-env-version; another environment entirely is the user's call
+    (the shapes are checked against it)."""
+    from gymnasium.envs.registration import parse_env_id
+
+    try:
+        ns, base, version = parse_env_id(env_id)
+        nns, nbase, nversion = parse_env_id(netlist_env)
+    except Exception:  # an id gymnasium cannot parse: nothing to compare
+        return
+    if (ns, base) == (nns, nbase) and version != nversion:
+        raise LisanError(f"{name} was made for {netlist_env}, not {env_id} (another version of the environment): "
+                         f"give --any-env-version to run it anyway")
 
 
 def env_limit(env) -> int | None:
@@ -121,6 +139,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             refuse_existing(log_path)
     netlist, chash, raw = read_netlist(path)  # one read: the log attaches these very bytes
     env_id = resolve_env_id(args.env or netlist.provenance["env_id"])
+    if not args.any_env_version:
+        check_env_version(env_id, netlist.provenance["env_id"], path.name)
     env = make_env(env_id)
     obs_dim, act_dim = int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))
     if (obs_dim, act_dim) != (netlist.obs_dim, netlist.act_dim):
