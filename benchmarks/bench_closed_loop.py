@@ -118,6 +118,9 @@ def main() -> None:
     med = {k: [statistics.median(x[i] for x in v) for i in range(3)] for k, v in rows.items()}
     # engine+log's "actor" column excludes the counting and logging, which land in "rest"
     n = args.steps
+    from lisan_deploy.provenance import versions_line
+
+    print(versions_line())
     print(f"{n} Hopper-v5 steps, medians of {args.repeats} (ms per step)")
     print(f"{'loop':<12}{'wall':>9}{'env.step':>10}{'actor':>9}{'rest (log)':>12}")
     for k, (wall, t_env, t_pol) in med.items():

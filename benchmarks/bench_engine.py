@@ -78,6 +78,9 @@ def main() -> None:
     if args.json:
         print(json.dumps(rows, indent=2))
         return
+    from lisan_deploy.provenance import versions_line
+
+    print(versions_line())
     print("ms per action at batch 1 (median of repeats; best of two interleaved rounds)")
     print(f"{'preset':<8}{'torch native':>14}{'torch python':>14}{'engine':>9}{'by layer':>10}"
           f"{'x torch native':>16}{'x torch python':>16}")

@@ -31,7 +31,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a 
 from bench_training import env_sizes, filled_buffer  # noqa: E402
 from lisan_deploy.cli import count  # noqa: E402
 from lisan_deploy.config import preset_config  # noqa: E402
-from lisan_deploy.provenance import environment_versions, versions_line  # noqa: E402
 from report import add_json_flag, print_report  # noqa: E402
 from training.actor import build_actor  # noqa: E402
 from training.bit_true import fixed_point_config  # noqa: E402
@@ -79,10 +78,9 @@ def main(argv=None) -> int:
             for _ in range(args.updates):
                 step()
             times[key].append((time.perf_counter() - t0) / args.updates)
-    lines = [versions_line(),
-             f"# {sizes[3]}, batch {args.batch}, {args.threads} thread(s), median of {args.repeats} x {args.updates} updates",
+    lines = [f"# {sizes[3]}, batch {args.batch}, {args.threads} thread(s), median of {args.repeats} x {args.updates} updates",
              f"{'preset':<10}{'variant':<20}{'ms/update':>10}{'vs float TD3':>14}"]
-    results = {"versions": environment_versions(), "threads": args.threads, "batch": args.batch, "rows": []}
+    results = {"threads": args.threads, "batch": args.batch, "rows": []}
     for preset in args.presets:
         base = statistics.median(times[(preset, "float TD3")])
         for v in VARIANTS:

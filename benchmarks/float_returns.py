@@ -27,6 +27,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     actor, meta = load_actor(args.checkpoint)
     returns = episode_returns(torch_policy(actor.eval()), meta["env_id"], range(args.episodes), args.max_steps)
+    from lisan_deploy.provenance import versions_line
+
+    print(versions_line())
     print(f"{actor.config.preset} {meta['env_id']} ({args.checkpoint}, step {meta['step']}): "
           f"float return {returns.mean():.1f} over seeds 0..{args.episodes - 1}")
     print("per seed: " + " ".join(f"{r:.1f}" for r in returns))

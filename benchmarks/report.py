@@ -14,7 +14,12 @@ def add_json_flag(p: argparse.ArgumentParser) -> None:
 
 
 def print_report(table: str, results: dict, json_target: str | None) -> None:
-    """The table on stdout; the results as JSON on stdout (`-`) or, atomically, in a file."""
+    """The table on stdout, under the versions it was measured with; the results (versions included) as
+    JSON on stdout (`-`) or, atomically, in a file."""
+    from lisan_deploy.provenance import environment_versions, versions_line
+
+    results = dict(results, versions=environment_versions())
+    print(versions_line())
     print(table)
     if json_target == "-":
         print(json.dumps(results, indent=2))

@@ -47,6 +47,9 @@ def main() -> int:
     obs = torch.as_tensor(rollout_observations(torch_policy(actor), env_id, args.episodes, 1000, 1000))
     with torch.no_grad():
         ref = actor.trace(obs)
+        from lisan_deploy.provenance import versions_line
+
+        print(versions_line())
         print(f"{'noise std / max|w|':>20}  spike agreement per layer with the unperturbed float actor")
         for rel in args.rel:
             noisy = copy.deepcopy(actor)

@@ -6,14 +6,15 @@
 #     bash benchmarks/shipped_figures.sh examples/hopper-lisan/actor.pt lisan-hopper [WORKDIR]
 set -euo pipefail
 ckpt=$1; name=$2; work=${3:-runs/figures-$name}
+versions() { python -c "from lisan_deploy.provenance import versions_line; print(versions_line())"; }
 res=benchmarks/results
 mkdir -p "$work" "$res"
 cp "$ckpt" "$work/$name.pt"
-lisan-export --int8 "$work/$name.pt" --out "$work" | tee "$res/$name-export.txt"
+{ versions; lisan-export --int8 "$work/$name.pt" --out "$work"; } | tee "$res/$name-export.txt"
 net="$work/$name.int8.netlist.json"
-lisan-run "$net" --episodes 10 --seed 0 --log "$work/run.mcap" --force --quiet | tee "$res/$name-run.txt"
-lisan-verify "$work/run.mcap" --against "$work/$name.pt" --closed-loop --plot "$work/verify.png" | tee "$res/$name-verify.txt"
-lisan-energy "$net" | tee "$res/$name-energy-estimated.txt"
-lisan-energy "$net" --log "$work/run.mcap" | tee "$res/$name-energy-measured.txt"
+{ versions; lisan-run "$net" --episodes 10 --seed 0 --log "$work/run.mcap" --force --quiet; } | tee "$res/$name-run.txt"
+{ versions; lisan-verify "$work/run.mcap" --against "$work/$name.pt" --closed-loop --plot "$work/verify.png"; } | tee "$res/$name-verify.txt"
+{ versions; lisan-energy "$net"; } | tee "$res/$name-energy-estimated.txt"
+{ versions; lisan-energy "$net" --log "$work/run.mcap"; } | tee "$res/$name-energy-measured.txt"
 python benchmarks/fidelity.py --checkpoint "$work/$name.pt" --json "$res/fidelity-$name.json" | tee "$res/fidelity-$name.txt"
 python benchmarks/sensitivity.py --checkpoint "$work/$name.pt" --returns 10 | tee "$res/sensitivity-$name.txt"
