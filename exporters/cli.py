@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from lisan_deploy.cli import count, run_main, seed
+from lisan_deploy.cli import HelpFormatter, add_version, count, examples, run_main, seed
 from lisan_deploy.errors import LisanError
 
 
@@ -39,7 +39,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="lisan-export",
         description="Convert a lisan-deploy actor checkpoint into a fixed-point spiking netlist (JSON) and an "
                     "integer ONNX model (--int8 or --bits N), or into a float ONNX model (no --int8/--bits).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        epilog=examples("lisan-export runs/lisan-hopper/best.pt --int8        # netlist + integer ONNX, 8-bit weights",
+                        "lisan-export runs/lisan-hopper/best.pt --bits 4 --out-dir out",
+                        "lisan-export runs/lisan-hopper/best.pt               # float ONNX of the float actor"),
+        formatter_class=HelpFormatter)
+    add_version(p)
     p.add_argument("checkpoint", help="actor checkpoint written by lisan-train or lisan-import (.pt)")
     p.add_argument("--int8", action="store_true", help="export the fixed-point model with 8-bit weights")
     p.add_argument("--bits", type=int, default=None,

@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from lisan_deploy.atomic import check_writable
-from lisan_deploy.cli import real, run_main
+from lisan_deploy.cli import HelpFormatter, add_version, examples, real, run_main
 from lisan_deploy.errors import LisanError
 
 
@@ -25,7 +25,12 @@ def build_parser() -> argparse.ArgumentParser:
         prog="lisan-verify",
         description="Replay the observations of a lisan-run MCAP log through the float actor and report spike "
                     "agreement per layer and per timestep, firing rates, action error and (with --closed-loop) the "
-                    "float actor's return on the same seeds. Exits 1 when a threshold is violated.")
+                    "float actor's return on the same seeds. Exits 1 when a threshold is violated.",
+        epilog=examples("lisan-verify run.mcap --against model.pt --closed-loop --min-spike-agreement 0.95 "
+                        "--max-action-error 0.05",
+                        "lisan-verify run.mcap --against model.int8.onnx --plot verify.png   # exact: 100.00 %"),
+        formatter_class=HelpFormatter)
+    add_version(p)
     p.add_argument("log", help="MCAP log written by lisan-run")
     p.add_argument("--against", required=True, help="float model: actor checkpoint (.pt) or ONNX model (.onnx)")
     p.add_argument("--min-spike-agreement", type=real(0.0, 1.0), default=None,

@@ -12,6 +12,41 @@ from typing import Callable, Sequence
 from .errors import LisanError
 
 
+class Examples(str):
+    """An epilog printed as written (one example command a line), while descriptions and flag help wrap."""
+
+
+def examples(*commands: str) -> Examples:
+    """The epilog of a --help: `examples:` then each command on its own line."""
+    return Examples("examples:\n" + "\n".join(f"  {c}" for c in commands))
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """ArgumentDefaultsHelpFormatter that keeps an `Examples` epilog verbatim and adds `(default: X)` only
+    where it says something: not for a default of None or False (a switch), nor where the help text
+    already states its default."""
+
+    def _fill_text(self, text, width, indent):
+        if isinstance(text, Examples):
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.default is None or action.default is False or "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
+def add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """`--version`: `prog 0.1.0` on stdout, exit 0 (the toolkit's version, as in netlists and logs)."""
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
+                        help="print the toolkit's version and exit")
+    return parser
+
+
 def run_main(prog: str, main: Callable[[Sequence[str] | None], int | None], argv: Sequence[str] | None = None) -> int:
     """Run `main(argv)`; a LisanError or a missing file becomes `prog: error: ...` on stderr and exit 2."""
     quiet_mujoco_log()

@@ -11,7 +11,7 @@ from typing import Sequence
 import numpy as np
 
 from lisan_deploy.atomic import check_writable
-from lisan_deploy.cli import real, run_main
+from lisan_deploy.cli import HelpFormatter, add_version, examples, real, run_main
 from lisan_deploy.energy import ENERGY_MODELS, stage_energy_pj
 
 KEYS = ("spikes", "synops", "macs", "neuron_updates")
@@ -22,7 +22,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="lisan-energy",
         description="Per-layer SynOps, neuron updates and energy per inference of a lisan-netlist, beside the dense "
                     "ANN of the same layer sizes. Without --log: the calibration estimate stored in the netlist. "
-                    "With --log: measured from the spikes of a closed-loop run (the figure to believe).")
+                    "With --log: measured from the spikes of a closed-loop run (the figure to believe).",
+        epilog=examples("lisan-energy model.int8.netlist.json                   # the calibration estimate",
+                        "lisan-energy model.int8.netlist.json --log run.mcap --plot energy.png   # measured"),
+        formatter_class=HelpFormatter)
+    add_version(p)
     p.add_argument("netlist", help="netlist JSON written by lisan-export")
     p.add_argument("--log", default=None, help="MCAP log of a lisan-run of this netlist: measure from its spikes")
     p.add_argument("--model", default="horowitz45-int",

@@ -112,7 +112,7 @@ def test_help(tmp_path):
     missing = [f for f in FLAGS if f not in documented]
     assert not missing, missing
     # and nothing the parser accepts is undocumented in this list
-    assert documented - {"--help"} == set(FLAGS), documented.symmetric_difference(FLAGS)
+    assert documented - {"--help", "--version"} == set(FLAGS), documented.symmetric_difference(FLAGS)
     for preset in ("dan", "popsan", "popsan-sr", "popsan-li", "lisan", "popsan-ref"):
         assert preset in out
     for coding in ("pop-det", "pop-poisson", "pop-uniform"):

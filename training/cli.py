@@ -7,7 +7,7 @@ import dataclasses
 import sys
 from typing import Sequence
 
-from lisan_deploy.cli import count, run_main, seed
+from lisan_deploy.cli import HelpFormatter, add_version, count, examples, run_main, seed
 from lisan_deploy.config import CODINGS, LATERALS, PRESETS, RESETS, preset_config
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
@@ -26,22 +26,22 @@ def bits_type(text: str) -> int:
 
 # Actor fields that can override a preset, with their help texts.
 ACTOR_FLAGS = {
-    "hidden": (int, "+", "hidden layer sizes (default 256 256)"),
-    "coding": (str, None, f"input coding: {', '.join(CODINGS)} (default pop-det)"),
-    "encoder_pop": (int, None, "receptive fields per observation dimension (default 10)"),
-    "decoder_pop": (int, None, "output neurons per action dimension (default 10)"),
-    "timesteps": (int, None, "spiking timesteps T per action (default 5)"),
-    "threshold": (float, None, "neuron threshold Vth (default 0.5)"),
-    "current_decay": (float, None, "current decay a (default 0.5)"),
-    "voltage_decay": (float, None, "voltage decay b (default 0.5; 0.75 in popsan-ref)"),
-    "reset": (str, None, f"reset after a spike: {', '.join(RESETS)}"),
-    "lateral": (str, None, f"lateral connection topology: {', '.join(LATERALS)}"),
-    "lateral_k": (int, None, "neighbours per neuron for --lateral band (even, default 8)"),
-    "lateral_init_std": (float, None, "std of the lateral weights' normal initialisation (default 0.05)"),
-    "surrogate_window": (float, None, "half-width of the rectangular surrogate gradient (default 0.5)"),
-    "encoder_threshold": (float, None, "encoder threshold (default 0.999)"),
-    "std_init": (float, None, "initial receptive-field std (default sqrt(0.15))"),
-    "obs_clip": (float, None, "clip of the normalised observation (default 3)"),
+    "hidden": (int, "+", "hidden layer sizes (default: 256 256)"),
+    "coding": (str, None, f"input coding: {', '.join(CODINGS)} (default: pop-det)"),
+    "encoder_pop": (int, None, "receptive fields per observation dimension (default: 10)"),
+    "decoder_pop": (int, None, "output neurons per action dimension (default: 10)"),
+    "timesteps": (int, None, "spiking timesteps T per action (default: 5)"),
+    "threshold": (float, None, "neuron threshold Vth (default: 0.5)"),
+    "current_decay": (float, None, "current decay a (default: 0.5)"),
+    "voltage_decay": (float, None, "voltage decay b (default: 0.5; 0.75 in popsan-ref)"),
+    "reset": (str, None, f"reset after a spike: {', '.join(RESETS)} (default: the preset's)"),
+    "lateral": (str, None, f"lateral connection topology: {', '.join(LATERALS)} (default: the preset's)"),
+    "lateral_k": (int, None, "neighbours per neuron for --lateral band (even; default: 8)"),
+    "lateral_init_std": (float, None, "std of the lateral weights' normal initialisation (default: 0.05)"),
+    "surrogate_window": (float, None, "half-width of the rectangular surrogate gradient (default: 0.5)"),
+    "encoder_threshold": (float, None, "encoder threshold (default: 0.999)"),
+    "std_init": (float, None, "initial receptive-field std (default: sqrt(0.15))"),
+    "obs_clip": (float, None, "clip of the normalised observation (default: 3)"),
 }
 TD3_HELP = {
     "actor_lr": "actor learning rate", "critic_lr": "critic learning rate", "batch_size": "mini-batch size",
@@ -60,7 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train a spiking actor (LISAN or a baseline) with TD3. Writes checkpoints (latest.pt, "
                     "best.pt), a resumable training state (resume.pt) and the learning curve (curve.csv, "
                     "curve.png) into the run directory.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        epilog=examples(
+            "lisan-train --env hopper --preset lisan --actor-lr 1e-4 --steps 1000000 --out runs/lisan-hopper",
+            "lisan-train --resume runs/lisan-hopper            # continue an interrupted run exactly",
+            "lisan-train --fixed-point 8 --init runs/lisan-hopper/best.pt --out runs/lisan-hopper-int8"),
+        formatter_class=HelpFormatter)
+    add_version(p)
     p.add_argument("--env", default="hopper",
                    help=f"environment: {', '.join(SHORT_NAMES)} or a Gymnasium id such as Pendulum-v1")
     p.add_argument("--preset", default="lisan", help=f"actor preset: {', '.join(PRESETS)}")

@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lisan_deploy.cli import run_main
+from lisan_deploy.cli import HelpFormatter, add_version, examples, run_main
 from lisan_deploy.errors import LisanError
 
 # What a pickled numpy array (or a list of them) needs, in numpy 1 and numpy 2 spellings.
@@ -69,10 +69,17 @@ def load_stats(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lisan-import",
-                                description="Convert an actor trained elsewhere into a lisan-deploy checkpoint.")
+                                description="Convert an actor trained elsewhere into a lisan-deploy checkpoint.",
+                                epilog=examples("lisan-import popsan actor_state_dict.pt --stats obs.json "
+                                                "--env halfcheetah --out popsan.pt"),
+                                formatter_class=HelpFormatter)
+    add_version(p)
     sub = p.add_subparsers(dest="source", required=True)
     ps = sub.add_parser("popsan", help="PopSAN's public code (preset popsan-ref)",
-                        description="Convert a PopSAN actor state dict and its observation statistics.")
+                        description="Convert a PopSAN actor state dict and its observation statistics.",
+                        epilog=examples("lisan-import popsan actor_state_dict.pt --stats obs.json "
+                                        "--env halfcheetah --out popsan.pt"),
+                        formatter_class=HelpFormatter)
     ps.add_argument("state_dict", help="PopSAN actor state dict (.pt), loaded with weights_only=True")
     ps.add_argument("--stats", required=True, help="observation statistics: JSON {mean, var} or PopSAN's pickle")
     ps.add_argument("--env", required=True, help="environment the actor was trained on (short name or Gymnasium id)")
