@@ -46,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_version(p)
     p.add_argument("checkpoint", help="actor checkpoint written by lisan-train or lisan-import (.pt)")
     p.add_argument("--int8", action="store_true", help="export the fixed-point model with 8-bit weights")
-    p.add_argument("--bits", type=int, default=None,
+    p.add_argument("--bits", type=count(2, 8), default=None,
                    help="export the fixed-point model with N-bit weights (2..8); a checkpoint of lisan-train "
                         "--fixed-point exports at its own width without it")
     p.add_argument("--out-dir", default=None, help="directory for the outputs (default: beside the checkpoint)")

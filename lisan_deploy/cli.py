@@ -131,14 +131,16 @@ def quiet_mujoco_log() -> None:
 SEED_LIMIT = 2 ** 63  # seeds travel in MCAP metadata and JSON messages as 64-bit integers
 
 
-def count(minimum: int = 1) -> Callable[[str], int]:
-    """An argparse type: an integer >= minimum."""
+def count(minimum: int = 1, maximum: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer >= minimum (and <= maximum, if given)."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if maximum is not None and not minimum <= value <= maximum:
+            raise argparse.ArgumentTypeError(f"must lie in {minimum}..{maximum}, got {value}")
         if value < minimum:
             raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
         return value

@@ -38,9 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", default=None, help="output folder for the default log (default: runs/<netlist stem>)")
     p.add_argument("--no-log", action="store_true", help="do not write an MCAP log")
     p.add_argument("--force", action="store_true", help="overwrite an existing log (never done without it)")
-    p.add_argument("--energy-model", default="horowitz45-int", help=f"energy model: {', '.join(ENERGY_MODELS)} or a JSON file")
+    p.add_argument("--energy-model", "--model", dest="energy_model", default="horowitz45-int",
+                   help=f"energy model: {', '.join(ENERGY_MODELS)} or a JSON file (alias: --model)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (the table, the log path and warnings stay)")
     return p
 
 

@@ -24,16 +24,20 @@ def build_parser() -> argparse.ArgumentParser:
                     "ANN of the same layer sizes. Without --log: the calibration estimate stored in the netlist. "
                     "With --log: measured from the spikes of a closed-loop run (the figure to believe).",
         epilog=examples("lisan-energy model.int8.netlist.json                   # the calibration estimate",
-                        "lisan-energy model.int8.netlist.json --log run.mcap --plot energy.png   # measured"),
+                        "lisan-energy model.int8.netlist.json --log run.mcap --plot energy.png   # measured",
+                        "lisan-energy model.int8.netlist.json --energy-model chip.json --json"),
         formatter_class=HelpFormatter)
     add_version(p)
     p.add_argument("netlist", help="netlist JSON written by lisan-export")
     p.add_argument("--log", default=None, help="MCAP log of a lisan-run of this netlist: measure from its spikes")
-    p.add_argument("--model", default="horowitz45-int",
-                   help=f"energy model: {', '.join(ENERGY_MODELS)}, or a JSON file with the same keys and a citation")
+    p.add_argument("--energy-model", "--model", dest="model", default="horowitz45-int",
+                   help=f"energy model: {', '.join(ENERGY_MODELS)}, or a JSON file with the same keys and a citation "
+                        "(alias: --model, the older spelling)")
     p.add_argument("--control-rate", type=real(0.0, exclusive_minimum=True), default=None,
                    help="actions per second (default: 1 / the environment's dt)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--quiet", action="store_true", help="print no report (only the plot's path); errors and "
+                                                        "warnings still go to stderr")
     p.add_argument("--plot", default=None, help="write a PNG: stacked energy per stage, SNN against ANN "
                                                 "(and SynOps per step over the first episode with --log)")
     return p
@@ -146,8 +150,9 @@ def print_report(r: dict, name: str) -> None:
     print("  fp32 ANN: the float network this SNN replaces on a GPU-like target; int8 ANN: the fair comparison for an "
           "integer chip")
     s = r["sensitivity"]
+    rate = "as measured" if r.get("measured") else "at the calibration estimate"
     print(f"sensitivity to firing rate: {s['energy_pj_at_half_rate']:.0f} pJ at half, {s['energy_pj_at_measured_rate']:.0f} "
-          f"pJ as measured, {s['energy_pj_at_2x_rate']:.0f} pJ at twice the rate")
+          f"pJ {rate}, {s['energy_pj_at_2x_rate']:.0f} pJ at twice the rate")
     for line in r["assumptions"]:
         print(f"  assumption: {line}")
 
@@ -210,10 +215,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise LisanError(f"{args.netlist} has no calibration statistics: give --log")
         stages = netlist.stats["stages"]
         source = f"estimated on calibration ({netlist.stats['calibration']['source']})"
-    r = report(netlist, stages, model, rate, source)
+    r = dict(report(netlist, stages, model, rate, source), measured=bool(args.log))
     if args.json:
         print(json.dumps(dict(r, netlist_content_hash=chash), indent=2))
-    else:
+    elif not args.quiet:
         print_report(r, args.netlist)
     if args.plot:
         plot(r, args.plot, per_step, episodes)

@@ -27,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--topic", default=None, help="print this channel's messages as JSON lines (like `mcap cat`)")
     p.add_argument("--plot", default=None, help="write a PNG of actions, rewards and firing rates over time")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="print no summary (only the plot's path): the exit code "
+                                                        "says whether the log is complete (0) or truncated (1)")
     return p
 
 
@@ -75,10 +77,11 @@ def print_summary(s: dict) -> None:
     for name, meta in s["metadata"].items():
         print(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in meta.items()))
     if s["episodes"]:
-        print(f"{'episode':>7} {'seed':>5} {'return':>10} {'length':>7} {'SynOps/action':>14} {'energy nJ':>11}")
+        # the units of lisan-run's table: energy per episode in uJ
+        print(f"{'episode':>7} {'seed':>5} {'return':>10} {'length':>7} {'SynOps/action':>14} {'energy/episode':>15}")
         for e in s["episodes"]:
             print(f"{e['episode']:>7} {e['seed']:>5} {e['return']:>10.1f} {e['length']:>7} "
-                  f"{e['synops'] / max(e['length'], 1):>14.0f} {e.get('energy_nj', float('nan')):>11.1f}")
+                  f"{e['synops'] / max(e['length'], 1):>14.0f} {e.get('energy_nj', float('nan')) / 1000:>12.3f} uJ")
     if s["firing_rate"]:
         print("firing rate per layer: " + ", ".join(f"{k} {v:.3f}" for k, v in s["firing_rate"].items()))
 
@@ -140,7 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     s = summarize(log)
     if args.json:
         print(json.dumps(s, indent=2))
-    else:
+    elif not args.quiet:
         print_summary(s)
     if args.plot:
         plot_log(log, args.plot)

@@ -52,6 +52,7 @@ def runs(tmp_path_factory):
         "plain state dict": ("--int8", d / "plain.pt"),
         "dan preset": ("--int8", d / "dan.pt"),
         "bits 9": ("--bits", 9, ckpt),
+        "bits 1 missing checkpoint": ("--bits", 1, d / "nope.pt"),
         "int8 and bits 4": ("--int8", "--bits", 4, ckpt),
     }
     procs = {name: start(*args, cwd=d) for name, args in cases.items()}
@@ -121,7 +122,6 @@ def test_float_export(runs):
     ("corrupt checkpoint", "not a readable checkpoint"),
     ("plain state dict", "not a lisan-deploy actor checkpoint"),
     ("dan preset", "not a spiking actor"),
-    ("bits 9", "2..8"),
     ("int8 and bits 4", "--int8 means --bits 8"),
 ])
 def test_bad_input_gives_one_line(runs, case, needle):
@@ -134,3 +134,15 @@ def test_bad_input_gives_one_line(runs, case, needle):
     assert lines[0].startswith("lisan-export: error: ") and needle in lines[0], lines[0]
     assert proc.stdout == ""
     assert not any(p.suffix in (".json", ".onnx") for p in d.iterdir())
+
+
+def test_bits_out_of_range_is_refused_by_argparse_before_loading(runs):
+    """--bits is checked as it is parsed (usage, then one line naming the flag), not after the checkpoint loads:
+    a missing checkpoint is not even looked at."""
+    d, results = runs
+    for case in ("bits 9", "bits 1 missing checkpoint"):
+        proc = results[case]
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        last = proc.stderr.strip().splitlines()[-1]
+        assert last.startswith("lisan-export: error: argument --bits: must lie in 2..8, got "), last
+        assert "not found" not in proc.stderr and proc.stdout == ""

@@ -1,0 +1,67 @@
+"""One spelling across the commands: --energy-model in lisan-run and lisan-energy (--model kept as an alias in
+both), --quiet on the commands that print tables, energy per episode in uJ in lisan-run and lisan-inspect, and
+lisan-energy without --log calls its figure a calibration estimate, never "as measured"."""
+
+import json
+import re
+
+import pytest
+
+from _lisan_run_common import logged_runs, run_all
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    runs = logged_runs(tmp_path_factory)
+    net, log = runs.ex.netlist, runs.numpy
+    cases = {
+        "energy estimate": ("lisan-energy", net),
+        "energy measured": ("lisan-energy", net, "--log", log, "--energy-model", "horowitz45-int"),
+        "energy old spelling": ("lisan-energy", net, "--model", "horowitz45-int", "--json"),
+        "energy new spelling": ("lisan-energy", net, "--energy-model", "horowitz45-int", "--json"),
+        "energy quiet": ("lisan-energy", net, "--quiet"),
+        "run model alias": ("lisan-run", net, "--episodes", 1, "--max-steps", 5, "--no-log", "--quiet",
+                            "--model", "horowitz45-int"),
+        "run": ("lisan-run", net, "--episodes", 2, "--max-steps", 60, "--no-log", "--quiet"),
+        "inspect": ("lisan-inspect", log),
+        "inspect quiet": ("lisan-inspect", log, "--quiet"),
+    }
+    return runs, run_all(cases, cwd=runs.ex.dir)
+
+
+def test_energy_model_flag_has_one_name_and_the_old_alias(results):
+    _, res = results
+    for name in ("energy old spelling", "energy new spelling", "run model alias"):
+        assert res[name].returncode == 0, (name, res[name].stderr)
+    assert json.loads(res["energy old spelling"].stdout) == json.loads(res["energy new spelling"].stdout)
+    assert "horowitz45-int" in res["run model alias"].stdout
+
+
+def test_energy_without_a_log_is_not_called_measured(results):
+    _, res = results
+    estimate, measured = res["energy estimate"], res["energy measured"]
+    assert estimate.returncode == 0 and measured.returncode == 0, (estimate.stderr, measured.stderr)
+    assert "measured" not in estimate.stdout, estimate.stdout
+    assert "estimated on calibration" in estimate.stdout and "at the calibration estimate" in estimate.stdout
+    assert "pJ as measured" in measured.stdout, measured.stdout
+
+
+def test_quiet_prints_no_table(results):
+    _, res = results
+    for name in ("energy quiet", "inspect quiet"):
+        assert res[name].returncode == 0 and res[name].stdout == "", (name, res[name].stdout, res[name].stderr)
+    assert res["inspect"].stdout and res["energy estimate"].stdout
+
+
+def test_energy_per_episode_is_in_uj_in_run_and_inspect(results):
+    runs, res = results
+    run_rows = [line for line in res["run"].stdout.splitlines() if line.rstrip().endswith(" uJ")]
+    inspect_rows = [line for line in res["inspect"].stdout.splitlines() if line.rstrip().endswith(" uJ")]
+    assert len(run_rows) == len(inspect_rows) == 2, (res["run"].stdout, res["inspect"].stdout)
+    assert "energy/episode" in res["run"].stdout and "energy/episode" in res["inspect"].stdout
+    assert "nJ" not in res["inspect"].stdout.split("energy/episode")[1]
+    # the same episodes (same seeds, steps): the same figure, printed the same way
+    for a, b in zip(run_rows, inspect_rows):
+        assert re.findall(r"([\d.]+) uJ", a) == re.findall(r"([\d.]+) uJ", b), (a, b)
+    want = [f"{e['energy_nj'] / 1000:.3f}" for e in runs.report["episodes"]]
+    assert [re.findall(r"([\d.]+) uJ", r)[0] for r in inspect_rows] == want
