@@ -178,35 +178,58 @@ def check_hashes(log) -> tuple[dict, str]:
 
 
 def plot_report(report: dict, log, path: str) -> None:
+    """Actions of the log against the float actor's (episodes marked), one step's rasters of the first layer
+    (fixed point and float), and spike agreement per layer against a threshold line, under one title."""
     from lisan_deploy.plotting import pyplot, save_figure
 
     plt = pyplot()
 
     fa, la = report["float_actions"], report["logged_actions"]
-    fig = plt.figure(figsize=(11, 7))
+    reference = report.get("_reference")
+    against = Path(reference.path).name if getattr(reference, "path", None) is not None else "the float actor"
+    fig = plt.figure(figsize=(11, 7.5))
     ax = fig.add_subplot(2, 1, 1)
     for j in range(fa.shape[1]):
-        line, = ax.plot(la[:, j], lw=0.9, label=f"a{j} fixed point")
-        ax.plot(fa[:, j], lw=0.9, ls="--", color=line.get_color(), label=f"a{j} float")
-    ax.set_xlabel("step")
-    ax.set_ylabel("action")
-    ax.legend(fontsize=7, ncol=2 * fa.shape[1], loc="upper right")
+        line, = ax.plot(la[:, j], lw=0.9, label=f"action {j}, fixed point (log)")
+        ax.plot(fa[:, j], lw=0.9, ls="--", color=line.get_color(), label=f"action {j}, {against}")
+    steps = log.topic("/step")[:len(fa)]
+    for k in range(1, len(steps)):
+        if steps[k]["episode"] != steps[k - 1]["episode"]:
+            ax.axvline(k, color="0.35", lw=0.8, ls=":")
+    ax.set_xlabel("logged step (all episodes in order; dotted lines: episode boundaries)")
+    ax.set_ylabel("action (env units)")
+    ax.set_title(f"actions: mean |error| {report['action_error_mean']:.4f}, max {report['action_error_max']:.4f}",
+                 fontsize=9)
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + 0.35 * (hi - lo))  # headroom: the legend above the lines
+    ax.legend(fontsize=7, ncol=fa.shape[1], loc="upper right")
     step = min(len(fa) // 2, len(log.topic("/spikes")) - 1)
     entry = log.topic("/spikes")[step]
     name = report["layers"][0]["layer"]
     logged = unpack_layer({e["name"]: e for e in entry["layers"]}[name])
-    ax2 = fig.add_subplot(2, 3, 4)
-    ax2.imshow(logged, aspect="auto", interpolation="nearest", cmap="Greys")
-    ax2.set_title(f"{name}, step {step}: fixed point", fontsize=9)
-    ax2.set_ylabel("timestep")
-    ax3 = fig.add_subplot(2, 3, 5)
     ref = report["_reference"](report["obs"][step:step + 1])[1][0][:, 0]
-    ax3.imshow(np.asarray(ref) > 0.5, aspect="auto", interpolation="nearest", cmap="Greys")
-    ax3.set_title(f"{name}, step {step}: float", fontsize=9)
+    for k, (raster, what) in enumerate(((logged, "fixed point (log)"), (np.asarray(ref) > 0.5, against))):
+        axr = fig.add_subplot(2, 3, 4 + k)
+        axr.imshow(raster, aspect="auto", interpolation="nearest", cmap="Greys", vmin=0, vmax=1)
+        axr.set_title(f"{name} spikes at step {step}: {what}", fontsize=9)
+        axr.set_xlabel(f"neuron of {name} (black: spike)")
+        axr.set_ylabel("timestep")
     ax4 = fig.add_subplot(2, 3, 6)
-    ax4.bar([r["layer"] for r in report["layers"]], [100 * r["agreement"] for r in report["layers"]])
-    ax4.set_ylim(min(90, min(100 * r["agreement"] for r in report["layers"]) - 1), 100)
+    names = [r["layer"] for r in report["layers"]]
+    values = [100 * r["agreement"] for r in report["layers"]]
+    threshold = 100 * float(report.get("min_spike_agreement") or 0.95)  # the check the README runs
+    bars = ax4.bar(names, values, color="tab:blue", label="spike agreement")
+    for b, v in zip(bars, values):
+        ax4.annotate(f"{v:.2f}%", (b.get_x() + b.get_width() / 2, v), xytext=(0, 2), textcoords="offset points",
+                     ha="center", fontsize=7)
+    ax4.axhline(threshold, color="tab:red", ls="--", lw=1, label=f"threshold {threshold:g} %")
+    low = min(min(values), threshold)
+    ax4.set_ylim(max(0.0, low - max(2.0, 0.25 * (100 - low))), 100.8)
+    ax4.set_xlabel("layer")
     ax4.set_ylabel("spike agreement (%)")
+    ax4.set_title("every spike of every timestep", fontsize=9)
+    ax4.legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"lisan-verify: {Path(str(log.path)).name} ({report['steps']} steps) against {against}", fontsize=10)
     save_figure(fig, path, dpi=110)
 
 

@@ -6,6 +6,7 @@ import argparse
 import base64
 import json
 import sys
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -157,7 +158,10 @@ def print_report(r: dict, name: str) -> None:
         print(f"  assumption: {line}")
 
 
-def plot(r: dict, path: str, per_step: np.ndarray | None, episodes) -> None:
+def plot(r: dict, path: str, per_step: np.ndarray | None, episodes, name: str = "", log_path: str | None = None
+         ) -> None:
+    """Energy per inference by stage against the dense ANN (int8, fp32), titled with the netlist and the
+    source of the counts; with a log, SynOps per action over its first episode."""
     from lisan_deploy.plotting import pyplot, save_figure
 
     plt = pyplot()
@@ -167,20 +171,29 @@ def plot(r: dict, path: str, per_step: np.ndarray | None, episodes) -> None:
     ax = axes[0, 0]
     bottom = 0.0
     for s in r["stages"]:
-        ax.bar(0, s["energy_pj"] / 1000, bottom=bottom, label=s["stage"])
+        ax.bar(0, s["energy_pj"] / 1000, bottom=bottom, label=f"SNN: {s['stage']}")
         bottom += s["energy_pj"] / 1000
-    ax.bar(1, r["ann"]["int8_pj_per_inference"] / 1000, color="0.6")
-    ax.bar(2, r["ann"]["fp32_pj_per_inference"] / 1000, color="0.3")
+    ann = r["ann"]
+    ax.bar(1, ann["int8_pj_per_inference"] / 1000, color="0.85", edgecolor="0.2", hatch="//",
+           label="dense ANN, int8 MACs")
+    ax.bar(2, ann["fp32_pj_per_inference"] / 1000, color="0.55", edgecolor="0.2", hatch="\\\\",
+           label="dense ANN, fp32 MACs")
+    for x, v in ((0, bottom), (1, ann["int8_pj_per_inference"] / 1000), (2, ann["fp32_pj_per_inference"] / 1000)):
+        ax.annotate(f"{v:.2f} nJ", (x, v), xytext=(0, 2), textcoords="offset points", ha="center", fontsize=7)
     ax.set_xticks([0, 1, 2], ["SNN (this netlist)", "ANN int8", "ANN fp32"])
     ax.set_ylabel("energy per inference (nJ)")
-    ax.set_title(f"model {r['model']['name']}", fontsize=9)
+    ax.set_title(f"energy model {r['model']['name']}; ANN {ann['shape']}", fontsize=9)
     ax.legend(fontsize=7)
     if per_step is not None:
         ax2 = axes[0, 1]
         first = np.asarray(episodes) == episodes[0]
-        ax2.plot(per_step[first], lw=0.8)
-        ax2.set_xlabel("step (first episode)")
+        ax2.plot(per_step[first], lw=0.8, label=f"episode {episodes[0]}")
+        ax2.set_xlabel("environment step of the first episode")
         ax2.set_ylabel("SynOps per action")
+        ax2.set_title("SynOps per action, measured from the logged spikes", fontsize=9)
+        ax2.legend(fontsize=7)
+    source = r["source"].replace(str(log_path), Path(log_path).name) if log_path else r["source"]
+    fig.suptitle(f"{name or 'netlist'}: energy per inference ({source})", fontsize=10)
     save_figure(fig, path, dpi=110)
 
 
@@ -221,7 +234,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif not args.quiet:
         print_report(r, args.netlist)
     if args.plot:
-        plot(r, args.plot, per_step, episodes)
+        plot(r, args.plot, per_step, episodes, Path(args.netlist).name, args.log)
         if not args.json:
             print(f"plot: {args.plot}")
     return 0

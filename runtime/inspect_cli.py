@@ -86,7 +86,20 @@ def print_summary(s: dict) -> None:
         print("firing rate per layer: " + ", ".join(f"{k} {v:.3f}" for k, v in s["firing_rate"].items()))
 
 
+LINE_STYLES = ("-", "--", ":", "-.")
+
+
+def episode_starts(steps) -> list[tuple[float, int]]:
+    """(simulated time in s, episode) of each episode's first logged step."""
+    starts = []
+    for ts, m in steps:
+        if not starts or m["episode"] != starts[-1][1]:
+            starts.append((ts / 1e9, m["episode"]))
+    return starts
+
+
 def plot_log(log, path: str) -> None:
+    """Actions, rewards and firing rates over simulated time, episodes marked, one title naming the run."""
     from lisan_deploy.plotting import pyplot, save_figure
 
     plt = pyplot()
@@ -96,22 +109,42 @@ def plot_log(log, path: str) -> None:
     actions = np.array([m["action"] for _, m in steps]) if steps else np.zeros((0, 1))
     rewards = np.array([m["reward"] for _, m in steps])
     spk = log.messages.get("/spikes", [])
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
     for j in range(actions.shape[1]):
-        axes[0].plot(t, actions[:, j], lw=0.8, label=f"a{j}")
-    axes[0].set_ylabel("action")
-    axes[0].legend(loc="upper right", fontsize=7, ncol=actions.shape[1])
-    axes[1].plot(t, rewards, lw=0.8, color="tab:green")
-    axes[1].set_ylabel("reward")
+        axes[0].plot(t, actions[:, j], lw=0.8, label=f"action {j}")
+    axes[0].set_ylabel("action (env units)")
+    if actions.shape[1]:
+        axes[0].legend(loc="upper right", fontsize=7, ncol=actions.shape[1])
+    axes[1].plot(t, rewards, lw=0.8, color="tab:green", label="reward")
+    axes[1].set_ylabel("reward per step")
     if spk:
         ts = np.array([x for x, _ in spk]) / 1e9
-        for i, layer in enumerate(spk[0][1]["layers"]):
+        layers = spk[0][1]["layers"]
+        for i, layer in enumerate(layers):
             r = [m["layers"][i]["count"] / (m["layers"][i]["timesteps"] * m["layers"][i]["neurons"]) for _, m in spk]
-            axes[2].plot(ts, r, lw=0.8, label=layer["name"])
-        axes[2].legend(loc="upper right", fontsize=7)
-    axes[2].set_ylabel("firing rate")
+            # drawn widest first, each in its own dash pattern, so that equal rates stay visible on top of each other
+            axes[2].plot(ts, r, lw=2.2 - 1.4 * i / max(len(layers) - 1, 1), ls=LINE_STYLES[i % len(LINE_STYLES)],
+                         label=layer["name"], zorder=2 + i)
+        axes[2].legend(loc="upper right", fontsize=7, ncol=len(layers))
+    axes[2].set_ylabel("firing rate\n(spikes / neuron / timestep)")
     axes[2].set_xlabel("simulated time (s)")
-    fig.suptitle(str(log.path.name))
+    starts = episode_starts(steps)
+    episodes = {e["episode"]: e for e in log.topic("/episode")} if log.is_lisan else {}
+    for k, (t0, ep) in enumerate(starts):
+        for ax in axes:
+            if k:  # the boundary between two episodes
+                ax.axvline(t0, color="0.35", lw=0.8, ls="--", zorder=1)
+        e = episodes.get(ep)
+        label = f"ep {ep}" + (f": return {e['return']:.0f}" if e else "")
+        axes[0].annotate(label, (t0, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -10),
+                         textcoords="offset points", fontsize=7, color="0.25")
+    for ax in (axes[0], axes[2]):  # headroom: the legend (and the episode labels) above the lines, not on them
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(lo, hi + 0.3 * (hi - lo))
+    meta = log.run_metadata if log.is_lisan else {}
+    what = ", ".join(x for x in (meta.get("netlist_file"), meta.get("env_id"), meta.get("backend")) if x)
+    fig.suptitle(f"{log.path.name}" + (f" ({what})" if what else "") + f": {len(starts)} episode(s), "
+                 "dashed lines mark episode starts", fontsize=10)
     save_figure(fig, path, dpi=110)
 
 
