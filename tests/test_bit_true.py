@@ -143,3 +143,4 @@ def test_bit_true_refuses_what_it_cannot_run(hopper_obs):
         BitTrueActor(make_actor("lisan"), FixedPointConfig(8, (3, 3))).trace(torch.as_tensor(hopper_obs[:2]))
     with pytest.raises(LisanError, match="bits must lie in 2..8"):
         FixedPointConfig(9, (3, 3, 3))
+

@@ -244,6 +244,11 @@ def layer_integers(layer: IntegerLayer, x: torch.Tensor, currents: bool = False)
     float32 and voltages (T, B, N) float64 integers (with `currents`, also the currents): the equations
     of lisan_deploy/fixedpoint/lif.py, all integers, saturation applied at every step. The spike matrix
     product is float32, exact as in the engine (the bound analysis keeps its sums below 2^24)."""
+    return _integer_recurrence(layer, _integer_feedforward(layer, x), currents)
+
+
+def _integer_feedforward(layer: IntegerLayer, x: torch.Tensor) -> torch.Tensor:
+    """ff(t) = div_trunc(W x(t) 2^K, 2^s) + b for all timesteps, (T, B, N) float64 integers."""
     T, B, M = x.shape
     xi = x * (1 << layer.input_shift) if layer.input_shift else x
     if T > 1 and x.stride(0) == 0:  # graded input, the same at every timestep
@@ -254,8 +259,14 @@ def layer_integers(layer: IntegerLayer, x: torch.Tensor, currents: bool = False)
         acc = acc * (1 << layer.weight_shift)
     if layer.input_shift:
         acc = torch.trunc(acc / (1 << layer.input_shift))
-    ff = acc + layer.bias
+    return acc + layer.bias
+
+
+def _integer_recurrence(layer: IntegerLayer, ff: torch.Tensor, currents: bool):
+    """The integer recurrence of `layer_integers`, one set of torch operations per timestep. (A native int32
+    loop was tried: no faster at these sizes, where the per-step spike-matrix product dominates.)"""
     da, db = layer.current_decay / DECAY_ONE, layer.voltage_decay / DECAY_ONE
+    T = ff.shape[0]
     spikes = torch.empty(ff.shape, dtype=torch.float32)
     volts = torch.empty(ff.shape, dtype=torch.float64)
     cur = torch.empty(ff.shape, dtype=torch.float64) if currents else None
