@@ -231,14 +231,19 @@ class Trainer:
             self._report_interruption()
             raise
         bar.close()
-        write_curve_plot(self.history, self.run_dir / "curve.png", f"{self.run.actor.preset} on {self.env_id}")
+        write_curve_plot(self.history, self.run_dir / "curve.png", self.curve_title())
         return self.history
+
+    def curve_title(self) -> str:
+        ft = self.fine_tune
+        what = "" if ft is None else f", fine-tuned at {ft.bits} bits ({ft.method.value}; integer actor)"
+        return f"{self.run.actor.preset} on {self.env_id}{what}"
 
     def _report_interruption(self) -> None:
         """Ctrl-C: draw the curve so far and say what --resume will redo (resume.pt waits for an episode end)."""
         import sys
 
-        write_curve_plot(self.history, self.run_dir / "curve.png", f"{self.run.actor.preset} on {self.env_id}")
+        write_curve_plot(self.history, self.run_dir / "curve.png", self.curve_title())
         if self.resume_step is None:
             what = "no resume point yet: --resume starts this run again from step 0"
         else:
