@@ -8,6 +8,7 @@ that field: MCAP logs refer to a netlist by it.
 
 from __future__ import annotations
 
+import contextvars
 import hashlib
 import json
 from dataclasses import dataclass, field, replace
@@ -24,6 +25,8 @@ from .fixedpoint import GaussianEncoder, IntegerDecoder, IntegerLIF, Observation
 from .fixedpoint.arith import symmetric_limit
 
 FORMAT = "lisan-netlist"
+# True only inside document_problems, which runs semantic_problems itself to list every problem.
+_DEFER_CHECKS: contextvars.ContextVar[bool] = contextvars.ContextVar("lisan_netlist_defer_checks", default=False)
 VERSION = 1
 
 
@@ -39,7 +42,8 @@ class Netlist:
     stats: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        check_consistency(self)
+        if not _DEFER_CHECKS.get():
+            check_consistency(self)
 
     @property
     def obs_dim(self) -> int:
@@ -86,6 +90,7 @@ class Netlist:
 
     @classmethod
     def from_dict(cls, doc: dict) -> "Netlist":
+        """The netlist of a document: schema, then every semantic check (a LisanError naming the first)."""
         validate_document(doc)
         o, e, d = doc["observation"], doc["encoder"], doc["decoder"]
         try:
@@ -146,26 +151,63 @@ def _layer_from_dict(d: dict) -> IntegerLIF:
 
 
 def check_consistency(n: Netlist) -> None:
-    """Shapes chain from observation to action; integers lie within their declared widths."""
+    """Every semantic check (`semantic_problems`); the first problem is raised, with how many others."""
+    problems = semantic_problems(n)
+    if problems:
+        more = f" (and {len(problems) - 1} more problem(s): lisan-netlist check lists them)" if len(problems) > 1 else ""
+        raise ValueError(problems[0] + more)
+
+
+def _stage_layers(stages) -> list[str] | None:
+    """The spiking layers a bounds or stats stage list describes (encoder, decoder and lateral rows aside)."""
+    if not isinstance(stages, list):
+        return None
+    names = [s.get("stage") for s in stages if isinstance(s, dict)]
+    return [x for x in names if isinstance(x, str) and x not in ("encoder", "decoder") and not x.endswith(".lateral")]
+
+
+def semantic_problems(n) -> list[str]:
+    """What the schema cannot see, one sentence per problem: shapes chain from observation to action,
+    weights lie within the declared width, the encoder's threshold can be crossed (one that no stimulation
+    reaches sends no spike, ever), and the bounds and statistics describe the layers the netlist has (a
+    layer removed or added by hand). Each layer's own ranges (thresholds in 1..2^19-1, decays, bias) are
+    checked as it is built (fixedpoint/lif.py)."""
+    problems: list[str] = []
     if not n.layers:
-        raise ValueError("a netlist needs at least one spiking layer")
+        return ["a netlist needs at least one spiking layer"]
     if not 2 <= n.weight_bits <= 8:
-        raise ValueError(f"weight_bits {n.weight_bits} outside 2..8")
-    if n.encoder.centers.shape[0] != n.observation.dim:
-        raise ValueError(f"encoder has {n.encoder.centers.shape[0]} observation dimensions, observation {n.observation.dim}")
-    fan_in = n.encoder.size
-    limit = symmetric_limit(n.weight_bits)
+        problems.append(f"weight_bits {n.weight_bits} outside 2..8")
+    enc, obs = n.encoder, n.observation
+    if enc.centers.shape[0] != obs.dim:
+        problems.append(f"encoder has {enc.centers.shape[0]} observation dimensions, observation {obs.dim}")
+    a_max = int(enc.table.max())
+    if enc.coding == "pop-det" and enc.timesteps * a_max <= enc.threshold:
+        problems.append(f"encoder threshold {enc.threshold} is never crossed: at most {enc.timesteps} x {a_max} "
+                        f"(timesteps x the table's largest stimulation) = {enc.timesteps * a_max} accumulates, so no "
+                        "input spike can ever happen")
+    fan_in, previous = enc.size, "the encoder"
+    limit = symmetric_limit(n.weight_bits) if 2 <= n.weight_bits <= 8 else 127
+    names = [layer.name for layer in n.layers]
+    if len(set(names)) != len(names):
+        problems.append(f"layer names repeat: {', '.join(names)}")
     for layer in n.layers:
         if layer.fan_in != fan_in:
-            raise ValueError(f"layer {layer.name} takes {layer.fan_in} inputs but receives {fan_in}")
+            problems.append(f"layer {layer.name} takes {layer.fan_in} inputs but receives {fan_in} (from {previous})")
         for what, w in (("weights", layer.weights), ("lateral weights", layer.lateral_weights)):
             if w is not None and np.any(np.abs(w.astype(np.int32)) > limit):
-                raise ValueError(f"layer {layer.name}: {what} exceed {n.weight_bits}-bit range +-{limit}")
-        fan_in = layer.size
+                problems.append(f"layer {layer.name}: {what} exceed {n.weight_bits}-bit range +-{limit} "
+                                f"(largest {int(np.abs(w.astype(np.int32)).max())})")
+        fan_in, previous = layer.size, f"layer {layer.name}"
     if n.decoder.weights.size != fan_in:
-        raise ValueError(f"decoder reads {n.decoder.weights.size} neurons but the last layer has {fan_in}")
+        problems.append(f"decoder reads {n.decoder.weights.size} neurons but the last layer has {fan_in}")
     if np.any(np.abs(n.decoder.weights) > limit):
-        raise ValueError(f"decoder weights exceed {n.weight_bits}-bit range +-{limit}")
+        problems.append(f"decoder weights exceed {n.weight_bits}-bit range +-{limit}")
+    for what, doc in (("bounds", n.bounds), ("stats", n.stats)):
+        described = _stage_layers(doc.get("stages")) if isinstance(doc, dict) else None
+        if described is not None and described and described != names:
+            problems.append(f"the netlist has layers {', '.join(names)} but its {what} describe "
+                            f"{', '.join(described)} (a layer removed, added or renamed after export)")
+    return problems
 
 
 def content_hash(doc: dict) -> str:
@@ -191,6 +233,47 @@ def validate_document(doc) -> None:
     if error is not None:
         where = "/".join(str(p) for p in error.absolute_path) or "(top level)"
         raise LisanError(f"netlist fails its schema at {where}: {error.message[:160]}")
+
+
+def schema_problems(doc, limit: int = 20) -> list[str]:
+    """Every schema violation of `doc` (at most `limit`), one line each; [] when it conforms."""
+    try:
+        validate_document(doc)
+    except LisanError as exc:
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT or doc.get("version") != VERSION:
+            return [str(exc)]
+    else:
+        return []
+    import jsonschema
+
+    errors = sorted(jsonschema.Draft202012Validator(schema()).iter_errors(doc), key=lambda e: list(e.absolute_path))
+    out = [f"fails its schema at {'/'.join(str(p) for p in e.absolute_path) or '(top level)'}: {e.message[:160]}"
+           for e in errors[:limit]]
+    if len(errors) > limit:
+        out.append(f"... and {len(errors) - limit} more schema violation(s)")
+    return out
+
+
+def document_problems(doc) -> list[str]:
+    """Everything wrong with a netlist document, one line each: schema, then (if it conforms) the parts'
+    own checks or every semantic problem, then the content hash. [] for a sound netlist."""
+    problems = schema_problems(doc)
+    if problems:
+        return problems
+    token = _DEFER_CHECKS.set(True)  # build the parts without stopping at the first semantic problem
+    try:
+        netlist = Netlist.from_dict(doc)
+    except LisanError as exc:
+        problems.append(str(exc))
+        netlist = None
+    finally:
+        _DEFER_CHECKS.reset(token)
+    if netlist is not None:
+        problems.extend(semantic_problems(netlist))
+    if doc.get("content_hash") != content_hash(doc):
+        problems.append(f"content hash {doc.get('content_hash')} does not match the document ({content_hash(doc)}): "
+                        "edited or damaged (after an intended edit: lisan-netlist rehash)")
+    return problems
 
 
 def save_netlist(netlist: Netlist, path: str | Path) -> dict:

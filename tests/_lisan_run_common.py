@@ -19,7 +19,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 MODULES = {"lisan-run": "runtime.cli", "lisan-inspect": "runtime.inspect_cli", "lisan-verify": "exporters.verify",
            "lisan-export": "exporters.cli", "lisan-train": "training.cli", "lisan-energy": "runtime.energy_cli",
-           "lisan-import": "training.import_cli"}
+           "lisan-import": "training.import_cli", "lisan-netlist": "lisan_deploy.netlist_cli"}
 _CACHE: dict = {}
 
 
