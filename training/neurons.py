@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from lisan_deploy.fixedpoint.lif import lateral_mask as fixedpoint_lateral_mask
+
 from .native import native_recurrence
 from .surrogate import surrogate
 
@@ -41,19 +43,10 @@ class NeuronParams:
 
 
 def lateral_mask(n: int, topology: str, k: int = 8) -> torch.Tensor:
-    """Which lateral synapses exist: mask[i, j] = 1 if neuron j feeds neuron i.
-
-    `full`: every other neuron of the layer (no self connection).
-    `band`: the k nearest neighbours on a ring, k/2 on each side, so every neuron has exactly k.
-    """
-    idx = torch.arange(n)
-    if topology == "full":
-        return (idx[:, None] != idx[None, :]).float()
-    if topology == "band":
-        d = (idx[:, None] - idx[None, :]).remainder(n)
-        ring = torch.minimum(d, n - d)
-        return ((ring >= 1) & (ring <= k // 2)).float()
-    raise ValueError(f"unknown lateral topology {topology!r}")
+    """Which lateral synapses exist, as a float tensor: mask[i, j] = 1 if neuron j feeds neuron i.
+    One definition, lisan_deploy.fixedpoint.lif.lateral_mask (the netlist's): `full` every other neuron,
+    `band` the k nearest on a ring, k/2 on each side."""
+    return torch.from_numpy(fixedpoint_lateral_mask(n, topology, k)).float()
 
 
 def _native_can_run(x: torch.Tensor) -> bool:

@@ -39,7 +39,10 @@ RESETS = ("hard", "soft")
 
 
 def lateral_mask(n: int, topology: str, k: int = 0) -> np.ndarray:
-    """mask[i, j] = True where neuron j feeds neuron i: `full` all others, `band` the k nearest on a ring."""
+    """mask[i, j] = True where neuron j feeds neuron i: `full` all others, `band` the k nearest on a ring
+    (k/2 on each side), `none` no synapse; any other name is refused."""
+    if topology not in TOPOLOGIES:
+        raise ValueError(f"unknown lateral topology {topology!r}: one of {', '.join(TOPOLOGIES)}")
     idx = np.arange(n)
     if topology == "full":
         return idx[:, None] != idx[None, :]
