@@ -177,15 +177,15 @@ def check_hashes(log) -> tuple[dict, str]:
     return doc, actual
 
 
-def plot_report(report: dict, log, path: str) -> None:
-    """Actions of the log against the float actor's (episodes marked), one step's rasters of the first layer
-    (fixed point and float), and spike agreement per layer against a threshold line, under one title."""
+def plot_report(report: dict, log, path: str, reference: "FloatReference", min_agreement: float | None = None) -> None:
+    """Actions of the log against the reference's (episodes marked), one step's rasters of the first layer
+    (fixed point and reference), and spike agreement per layer against a threshold line (the
+    --min-spike-agreement checked, else 95 %), under one title."""
     from lisan_deploy.plotting import pyplot, save_figure
 
     plt = pyplot()
 
     fa, la = report["float_actions"], report["logged_actions"]
-    reference = report.get("_reference")
     against = Path(reference.path).name if getattr(reference, "path", None) is not None else "the float actor"
     fig = plt.figure(figsize=(11, 7.5))
     ax = fig.add_subplot(2, 1, 1)
@@ -207,7 +207,7 @@ def plot_report(report: dict, log, path: str) -> None:
     entry = log.topic("/spikes")[step]
     name = report["layers"][0]["layer"]
     logged = unpack_layer({e["name"]: e for e in entry["layers"]}[name])
-    ref = report["_reference"](report["obs"][step:step + 1])[1][0][:, 0]
+    ref = reference(report["obs"][step:step + 1])[1][0][:, 0]
     for k, (raster, what) in enumerate(((logged, "fixed point (log)"), (np.asarray(ref) > 0.5, against))):
         axr = fig.add_subplot(2, 3, 4 + k)
         axr.imshow(raster, aspect="auto", interpolation="nearest", cmap="Greys", vmin=0, vmax=1)
@@ -217,7 +217,7 @@ def plot_report(report: dict, log, path: str) -> None:
     ax4 = fig.add_subplot(2, 3, 6)
     names = [r["layer"] for r in report["layers"]]
     values = [100 * r["agreement"] for r in report["layers"]]
-    threshold = 100 * float(report.get("min_spike_agreement") or 0.95)  # the check the README runs
+    threshold = 100 * (0.95 if min_agreement is None else min_agreement)
     bars = ax4.bar(names, values, color="tab:blue", label="spike agreement")
     for b, v in zip(bars, values):
         ax4.annotate(f"{v:.2f}%", (b.get_x() + b.get_width() / 2, v), xytext=(0, 2), textcoords="offset points",
@@ -297,8 +297,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for f in failures:
             print(f"FAIL: {f}")
     if args.plot:
-        report["_reference"] = reference
-        plot_report(report, log, args.plot)
+        plot_report(report, log, args.plot, reference, args.min_spike_agreement)
         if not args.json:
             print(f"plot: {args.plot}")
     return 1 if failures else 0
