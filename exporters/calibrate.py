@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from lisan_deploy.energy import ENERGY_MODELS, stage_energy_pj
 from lisan_deploy.synops import ann_macs, count_per_sample, projections
 

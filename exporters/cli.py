@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -69,8 +68,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.bits is not None and not 2 <= args.bits <= 8:
         raise LisanError(f"--bits must lie in 2..8, not {args.bits}")
     bits = 8 if args.int8 else args.bits
-
-    import numpy as np
 
     from lisan_deploy.atomic import write_bytes_atomic
     from lisan_deploy.netlist import save_netlist

@@ -5,8 +5,6 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-import numpy as np
-
 from lisan_deploy import __version__
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint.bounds import analyze

@@ -7,7 +7,6 @@ The float reference is the actor checkpoint (torch) or an ONNX model whose outpu
 from __future__ import annotations
 
 import argparse
-import base64
 import json
 import sys
 from pathlib import Path
@@ -18,6 +17,7 @@ import numpy as np
 from lisan_deploy.atomic import check_writable
 from lisan_deploy.cli import HelpFormatter, add_version, examples, real, run_main
 from lisan_deploy.errors import LisanError
+from runtime.raster import unpack_layer
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -125,12 +125,6 @@ class FloatReference:
         return lambda o: self(o[None])[0][0]
 
 
-def unpack_layer(entry: dict) -> np.ndarray:
-    T, N = entry["timesteps"], entry["neurons"]
-    bits = np.frombuffer(base64.b64decode(entry["bits"]), np.uint8)
-    return np.unpackbits(bits, bitorder="little")[: T * N].reshape(T, N)
-
-
 def verify(log, reference: FloatReference, chunk: int = 512) -> dict:
     steps, spikes = log.topic("/step"), log.topic("/spikes")
     n = min(len(steps), len(spikes))
@@ -162,19 +156,6 @@ def verify(log, reference: FloatReference, chunk: int = 512) -> dict:
                "rate_int": rate_int[name] / n, "rate_float": rate_float[name] / n} for name in layer_names]
     return {"steps": n, "layers": layers, "action_error_mean": float(err.mean()), "action_error_max": float(err.max()),
             "float_actions": float_actions, "logged_actions": logged_action, "obs": obs}
-
-
-def check_hashes(log) -> tuple[dict, str]:
-    from lisan_deploy.netlist import content_hash
-
-    _, doc = log.netlist_document()
-    claimed = log.run_metadata.get("netlist_content_hash")
-    actual = content_hash(doc)
-    if doc.get("content_hash") != actual:
-        raise LisanError(f"{log.path}: the netlist attachment's content hash does not match its content")
-    if claimed != actual:
-        raise LisanError(f"{log.path}: the log's metadata names netlist {claimed}, but the attachment is {actual}")
-    return doc, actual
 
 
 def plot_report(report: dict, log, path: str, reference: "FloatReference", min_agreement: float | None = None) -> None:
@@ -244,7 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     log.require_lisan()
     if not log.complete:  # the report stands on what was recovered; the exit code is that of the checks
         print(f"lisan-verify: warning: {log.truncated_note()}", file=sys.stderr)
-    doc, chash = check_hashes(log)
+    doc, chash = log.checked_netlist()
     try:
         netlist = Netlist.from_dict(doc)
     except LisanError as exc:

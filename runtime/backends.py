@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from lisan_deploy.errors import LisanError
 from lisan_deploy.netlist import Netlist
 
@@ -57,8 +55,3 @@ def make_backend(name: str, netlist: Netlist, content_hash: str, netlist_path: s
         default = Path(str(netlist_path).replace(".netlist.json", ".onnx"))
         return OnnxBackend(netlist, content_hash, onnx_path or default)
     raise LisanError(f"unknown backend {name!r}: choose one of {', '.join(BACKENDS)}")
-
-
-def pack_spikes(raster: np.ndarray) -> bytes:
-    """A (T, N) 0/1 raster as bits, C order, little bit order (np.unpackbits(..., bitorder='little'))."""
-    return np.packbits(raster.astype(np.uint8, copy=False).ravel(), bitorder="little").tobytes()

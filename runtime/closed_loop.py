@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import base64
 from dataclasses import asdict, dataclass
-
-import numpy as np
 
 from lisan_deploy.energy import stage_energy_pj
 from lisan_deploy.synops import count_per_sample, projections
 
-from .backends import pack_spikes
+from .raster import encode_spikes
 
 
 @dataclass
@@ -106,7 +103,7 @@ def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger
                 logger.write("/spikes", t, {
                     "episode": episode, "step": steps,
                     "layers": [{"name": n, "timesteps": int(r.shape[0]), "neurons": int(r.shape[1]),
-                                "bits": base64.b64encode(pack_spikes(r)).decode("ascii"), "count": c["counts"][n]}
+                                "bits": encode_spikes(r), "count": c["counts"][n]}
                                for n, r in zip(names, rasters) if n != "encoder" or netlist.encoder.coding != "pop"],
                     "counts": c["counts"], "synops": c["synops"], "macs": c["macs"], "energy_pj": round(c["energy_pj"], 3)})
             obs = next_obs

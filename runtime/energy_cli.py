@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import base64
 import json
 import sys
 from pathlib import Path
@@ -14,6 +13,8 @@ import numpy as np
 from lisan_deploy.atomic import check_writable
 from lisan_deploy.cli import HelpFormatter, add_version, examples, real, run_main
 from lisan_deploy.energy import ENERGY_MODELS, stage_energy_pj
+
+from .raster import unpack_layer
 
 KEYS = ("spikes", "synops", "macs", "neuron_updates")
 
@@ -79,8 +80,7 @@ def measured_counts(netlist, log) -> tuple[list[dict], np.ndarray, list[int]]:
         rasters = []
         for name, size in zip(names, [netlist.encoder.size, *[layer.size for layer in netlist.layers]]):
             if name in by:
-                bits = np.frombuffer(base64.b64decode(by[name]["bits"]), np.uint8)
-                rasters.append(np.unpackbits(bits, bitorder="little")[: T * size].reshape(T, 1, size))
+                rasters.append(unpack_layer(by[name]).reshape(T, 1, size))
             else:  # graded encoder: not a spike raster
                 rasters.append(np.zeros((T, 1, size), np.uint8))
         counts = count_per_sample(netlist, rasters[0], rasters[1:], rows)

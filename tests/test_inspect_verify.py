@@ -89,7 +89,7 @@ def test_perturbed_onnx_is_detected(runs, verified, capsys):
     log, obs = logged(runs.numpy)
     well_formed(report, len(obs), verified["perturbed"])
     # Independent: the perturbed netlist's engine against the logged rasters, layer by layer.
-    from exporters.verify import unpack_layer
+    from runtime.raster import unpack_layer
 
     mine = Engine(verified["perturbed"]).run(obs)
     for r, layer, spikes in zip(report["layers"], verified["perturbed"].layers, mine.spikes):
