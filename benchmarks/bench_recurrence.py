@@ -47,7 +47,7 @@ def build_other(source: Path):
 
 def variants(module, p: NeuronParams):
     """(forward, backward) callables of a compiled module with the contract of training/native.py."""
-    hard = p.reset == "hard"
+    hard = p.reset.zeroes_voltage
 
     def forward(ff, lat):
         return module.forward(ff, lat, p.current_decay, p.voltage_decay, p.threshold, hard)

@@ -58,7 +58,7 @@ def build_float_onnx(spec: FloatActorSpec) -> onnx.ModelProto:
             if v is None:
                 v = c
             else:
-                if cfg.reset == "hard":
+                if cfg.reset.zeroes_voltage:
                     r = g.op("Mul", g.op("Mul", v, cb), g.op("Sub", one, s))
                 else:
                     r = g.op("Mul", g.op("Sub", v, g.op("Mul", s, vth)), cb)

@@ -91,7 +91,7 @@ def build_integer_onnx(netlist: Netlist, debug_outputs: bool = True) -> onnx.Mod
         lat = None
         if layer.lateral_topology != "none":
             lat = g.const(np.ascontiguousarray(layer.lateral_weights.T), f"{layer.name}_lateral")
-        dec_r = g.const(layer.reset_decrement, f"{layer.name}_reset") if layer.reset == "soft" else None
+        dec_r = g.const(layer.reset_decrement, f"{layer.name}_reset") if layer.reset.subtracts_threshold else None
         c = v = s = None
         spikes, volts, currents = [], [], []
         for step in range(T):
@@ -102,7 +102,7 @@ def build_integer_onnx(netlist: Netlist, debug_outputs: bool = True) -> onnx.Mod
                 v = c
             else:
                 r = g.op("Div", g.op("Mul", v, db), four096)
-                if layer.reset == "hard":  # r = div_trunc(v D_b, 4096) (1 - o)
+                if layer.reset.zeroes_voltage:  # r = div_trunc(v D_b, 4096) (1 - o)
                     r = g.op("Mul", r, g.op("Sub", g.const(_i32(1)), s))
                 else:                      # r = div_trunc(v D_b, 4096) - R o
                     r = g.op("Sub", r, g.op("Mul", s, dec_r))

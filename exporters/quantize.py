@@ -99,7 +99,7 @@ def quantize_layer(name: str, layer: FloatLayer, cfg: ActorConfig, bits: int, in
         lat = q(layer.lateral)
         lat[~lateral_mask(lat.shape[0], cfg.lateral, cfg.lateral_k)] = 0
     decrement = None
-    if cfg.reset == "soft":
+    if cfg.reset.subtracts_threshold:
         decrement = np.rint(cfg.threshold * state_scale * cfg.voltage_decay).astype(np.int32)
     weights = q(layer.weight)
     return IntegerLIF(

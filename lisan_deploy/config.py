@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 from .errors import LisanError
 
+from .fixedpoint.reset import RESETS, Reset
+
 CODINGS = ("pop", "pop-det", "pop-poisson", "pop-uniform")
-RESETS = ("hard", "soft")
 LATERALS = ("none", "full", "band")
 ARCHITECTURES = ("spiking", "dan")
 
@@ -47,7 +48,7 @@ class ActorConfig:
     threshold: float = 0.5
     current_decay: float = 0.5
     voltage_decay: float = 0.5
-    reset: str = "soft"
+    reset: Reset = Reset.SOFT
     lateral: str = "full"
     lateral_k: int = 8  # neighbours per neuron for the `band` topology
     lateral_init_std: float = 0.05
@@ -63,6 +64,8 @@ class ActorConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         object.__setattr__(self, "mean_range", tuple(float(m) for m in self.mean_range))
+        if self.reset in RESETS:
+            object.__setattr__(self, "reset", Reset(self.reset))
         checks = [
             (self.architecture in ARCHITECTURES, f"architecture must be one of {ARCHITECTURES}"),
             (self.coding in CODINGS, f"coding must be one of {', '.join(CODINGS)}"),
@@ -107,6 +110,7 @@ class ActorConfig:
         d = dataclasses.asdict(self)
         d["hidden"] = list(self.hidden)
         d["mean_range"] = list(self.mean_range)
+        d["reset"] = self.reset.value if isinstance(self.reset, Reset) else self.reset
         return d
 
     @classmethod

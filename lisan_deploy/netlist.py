@@ -23,6 +23,7 @@ from .atomic import write_text_atomic
 from .errors import LisanError
 from .fixedpoint import GaussianEncoder, IntegerDecoder, IntegerLIF, ObservationQuantizer
 from .fixedpoint.arith import symmetric_limit
+from .fixedpoint.reset import Reset
 
 FORMAT = "lisan-netlist"
 # True only inside document_problems, which runs semantic_problems itself to list every problem.
@@ -122,12 +123,12 @@ def _layer_to_dict(layer: IntegerLIF) -> dict:
     lateral = {"topology": layer.lateral_topology, "k": layer.lateral_k}
     if layer.lateral_topology != "none":
         lateral["weights"] = encode_array(layer.lateral_weights)
-    return {"name": layer.name, "neuron": "cuba-lif", "reset": layer.reset, "size": layer.size,
+    return {"name": layer.name, "neuron": "cuba-lif", "reset": layer.reset.value, "size": layer.size,
             "fan_in": layer.fan_in, "weights": encode_array(layer.weights), "bias": encode_array(layer.bias),
             "threshold": encode_array(layer.threshold), "current_decay": layer.current_decay,
             "voltage_decay": layer.voltage_decay, "input_shift": layer.input_shift,
             "weight_shift": layer.weight_shift,
-            "reset_decrement": encode_array(layer.reset_decrement) if layer.reset == "soft" else None,
+            "reset_decrement": encode_array(layer.reset_decrement) if layer.reset.subtracts_threshold else None,
             "scale": encode_array(layer.scale), "lateral": lateral, "exact_dtype": layer.exact_dtype}
 
 
@@ -139,7 +140,7 @@ def _layer_from_dict(d: dict) -> IntegerLIF:
         threshold=_arr(d, "threshold", where), current_decay=d["current_decay"], voltage_decay=d["voltage_decay"],
         reset=d["reset"], scale=_arr(d, "scale", where), input_shift=d["input_shift"],
         weight_shift=d["weight_shift"],
-        reset_decrement=_arr(d, "reset_decrement", where) if d["reset"] == "soft" else None,
+        reset_decrement=_arr(d, "reset_decrement", where) if Reset.parse(d["reset"]).subtracts_threshold else None,
         lateral_topology=lat["topology"], lateral_k=lat["k"],
         lateral_weights=_arr(lat, "weights", where + " lateral") if lat["topology"] != "none" else None,
         exact_dtype=d["exact_dtype"],

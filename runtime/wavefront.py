@@ -81,9 +81,9 @@ class Wavefront:
                 self.spike_matrices.append(None if m is None else m.astype(self.dtype, copy=False))
             else:  # a diagonal spike matrix (the soft reset alone) is cheaper elementwise
                 self.spike_matrices.append(None)
-                if layer.reset == "soft":
+                if layer.reset.subtracts_threshold:
                     self.decrement[s] = layer.reset_decrement
-        self.hard = layers[0].reset == "hard"
+        self.hard = layers[0].reset.zeroes_voltage
         reach = [layer.saturation_reachable(timesteps) for layer in layers]
         self.clip_c = any(r[0] for r in reach)
         self.clip_v = any(r[1] for r in reach)

@@ -35,6 +35,7 @@ from torch import nn
 
 from lisan_deploy.config import OBS_NORM_EPS, FixedPointConfig
 from lisan_deploy.errors import LisanError
+from lisan_deploy.fixedpoint.reset import Reset
 from lisan_deploy.fixedpoint.arith import ACTION_FRAC_BITS, DECAY_ONE, INT32_MAX, STATE_MAX, quantize_decay, symmetric_limit
 
 from .neurons import NeuronParams, SpikingRecurrence, recurrence_backward
@@ -184,14 +185,14 @@ def _quantize(actor, fp: FixedPointConfig, norm) -> IntegerActor:
             lat_q = q(d64(lat_float))
             spike_matrix += lat_q * (1 << K)
             lat_grad = straight_through(lat_float, (lat_q / scale[:, None]).float())
-        if cfg.reset == "soft":
+        if cfg.reset.subtracts_threshold:
             decrement = _round(cfg.threshold * state_scale * cfg.voltage_decay)
             spike_matrix -= torch.diag(decrement)
         da, db = quantize_decay(cfg.current_decay), quantize_decay(cfg.voltage_decay)
         layers.append(IntegerLayer(
             name=name, weights=wq.to(exact), bias=_round(b * state_scale), threshold=threshold,
             spike_matrix=spike_matrix.t().float().contiguous() if (lat_q is not None or decrement is not None) else None,
-            state_scale=state_scale, current_decay=da, voltage_decay=db, hard_reset=cfg.reset == "hard",
+            state_scale=state_scale, current_decay=da, voltage_decay=db, hard_reset=cfg.reset.zeroes_voltage,
             input_shift=input_shift, weight_shift=K, lateral=lat_q, reset_decrement=decrement,
             weight_grad=straight_through(layer.ff.weight, (wq / scale[:, None]).float()),
             bias_grad=layer.ff.bias, lateral_grad=lat_grad,
@@ -360,7 +361,7 @@ def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, 
         if cfg.coding == "pop":
             x = straight_through(a_float, a_int.float() / (1 << STIM_BITS)).unsqueeze(0).expand(T, *a_float.shape)
         else:
-            as_neuron = NeuronParams(0.0, 1.0, actor.encoder.threshold, float("inf"), "soft")
+            as_neuron = NeuronParams(0.0, 1.0, actor.encoder.threshold, float("inf"), Reset.SOFT)
             x = straight_through(SpikingRecurrence.apply(a_float.unsqueeze(0).expand(T, *a_float.shape), None,
                                                          as_neuron), enc)
     else:

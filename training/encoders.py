@@ -29,6 +29,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from lisan_deploy.fixedpoint.reset import Reset
+
 from .neurons import NeuronParams, SpikingRecurrence
 from .surrogate import BernoulliST, ThresholdST
 
@@ -59,7 +61,7 @@ class PopulationEncoder(nn.Module):
             return torch.stack([BernoulliST.apply(a) for _ in range(T)])
         if self.coding == "pop-det":
             as_neuron = NeuronParams(current_decay=0.0, voltage_decay=1.0, threshold=self.threshold,
-                                     window=float("inf"), reset="soft")
+                                     window=float("inf"), reset=Reset.SOFT)
             return SpikingRecurrence.apply(a.unsqueeze(0).expand(T, *a.shape), None, as_neuron)
         u = torch.zeros_like(a)
         if self.coding == "pop-uniform":

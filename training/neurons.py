@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from lisan_deploy.fixedpoint.lif import lateral_mask as fixedpoint_lateral_mask
+from lisan_deploy.fixedpoint.reset import Reset
 
 from .native import native_recurrence
 from .surrogate import surrogate
@@ -39,7 +40,10 @@ class NeuronParams:
     voltage_decay: float
     threshold: float
     window: float
-    reset: str  # "hard" or "soft"
+    reset: Reset  # what a spike does to the next voltage (lisan_deploy/fixedpoint/reset.py)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "reset", Reset.parse(self.reset))
 
 
 def lateral_mask(n: int, topology: str, k: int = 8) -> torch.Tensor:
@@ -63,7 +67,7 @@ def run_dynamics(feedforward: torch.Tensor, lateral: torch.Tensor | None, p: Neu
     native = native_recurrence() if _native_can_run(feedforward) else None
     if native is not None:
         spikes, volts = native.forward(feedforward, lateral, p.current_decay, p.voltage_decay, p.threshold,
-                                       p.reset == "hard")
+                                       p.reset.zeroes_voltage)
         return spikes, volts
     return run_dynamics_python(feedforward, lateral, p)
 
@@ -83,7 +87,7 @@ def run_dynamics_python(feedforward: torch.Tensor, lateral: torch.Tensor | None,
             v.copy_(c)  # V(0) = O(0) = 0
         else:
             c.mul_(a).add_(feedforward[t])
-            if p.reset == "hard":
+            if p.reset.zeroes_voltage:
                 torch.mul(volts[t - 1], beta, out=v).mul_(1.0 - spikes[t - 1]).add_(c)
             else:
                 torch.sub(volts[t - 1], spikes[t - 1], alpha=vth, out=v).mul_(beta).add_(c)
@@ -118,7 +122,7 @@ def recurrence_backward(grad_spikes, spikes, volts, lateral, p: NeuronParams):
     native = native_recurrence() if _native_can_run(volts) else None
     if native is not None:
         return native.backward(grad_spikes, spikes, volts, lateral, p.current_decay, p.voltage_decay,
-                               p.threshold, p.window, p.reset == "hard")
+                               p.threshold, p.window, p.reset.zeroes_voltage)
     return recurrence_backward_python(grad_spikes, spikes, volts, lateral, p)
 
 
@@ -129,7 +133,7 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
     T = spikes.shape[0]
     surr = surrogate(volts, vth, p.window)  # dO(t)/dV(t), all timesteps at once
     # dV(t+1)/dV(t) and dV(t+1)/dO(t) (without the lateral part), all timesteps at once.
-    if p.reset == "hard":
+    if p.reset.zeroes_voltage:
         dv_dv = (1.0 - spikes) * beta
         dv_ds = volts * (-beta)
     else:

@@ -38,7 +38,7 @@ def reference_policy(actor: SpikingActor, obs_normed: torch.Tensor, record: bool
         for i, layer in enumerate(actor.layers):
             c, v, s = states[i]
             c = c * a + F.linear(x, layer.ff.weight, layer.ff.bias)
-            if cfg.reset == "hard":
+            if cfg.reset.zeroes_voltage:
                 v = v * beta * (1.0 - s) + c
             else:
                 v = (v - s * vth) * beta + c

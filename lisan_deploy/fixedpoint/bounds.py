@@ -33,7 +33,7 @@ def layer_bounds(layer, x_max: int, timesteps: int | None) -> dict:
     if layer.lateral_weights is not None:
         lat = int(np.abs(layer.lateral_weights.astype(np.int64)).sum(1).max()) << layer.weight_shift
     # The soft reset subtracts R after the decay: |r(t)| <= beta |v(t-1)| + R, so R joins the inputs.
-    decrement = int(layer.reset_decrement.max()) if layer.reset == "soft" else 0
+    decrement = int(layer.reset_decrement.max()) if layer.reset.subtracts_threshold else 0
     v_bound = (min(c_bound, STATE_MAX) + lat + decrement) * _geometric(layer.voltage_decay / DECAY_ONE, timesteps)
     decay_product = STATE_MAX * DECAY_ONE
     pre_saturation_sum = 3 * STATE_MAX

@@ -34,8 +34,9 @@ import numpy as np
 
 from .arith import DECAY_ONE, STATE_MAX, div_trunc_pow2, saturate
 
+from .reset import RESETS, Reset
+
 TOPOLOGIES = ("none", "full", "band")
-RESETS = ("hard", "soft")
 
 
 def lateral_mask(n: int, topology: str, k: int = 0) -> np.ndarray:
@@ -61,7 +62,7 @@ class IntegerLIF:
     threshold: np.ndarray          # int32 (N,)
     current_decay: int             # D_a in [0, 4096]
     voltage_decay: int             # D_b in [0, 4096]
-    reset: str                     # "hard" | "soft"
+    reset: Reset                   # what a spike does to the next voltage (reset.py)
     scale: np.ndarray              # float32 (N,): integer units per float unit (for verification)
     input_shift: int = 0           # s
     weight_shift: int = 0          # K
@@ -73,6 +74,8 @@ class IntegerLIF:
     meta: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
+        if self.reset in RESETS:
+            object.__setattr__(self, "reset", Reset(self.reset))
         n, m = self.weights.shape
         checks = [
             (self.weights.dtype == np.int8, "weights must be int8"),
@@ -86,7 +89,7 @@ class IntegerLIF:
             (np.all(np.abs(self.bias) <= STATE_MAX) and np.all(self.threshold <= STATE_MAX),
              "bias and threshold must fit the state width"),
             (self.exact_dtype in ("float32", "float64"), "exact_dtype must be float32 or float64"),
-            (self.reset == "hard" or (self.reset_decrement is not None and self.reset_decrement.shape == (n,)
+            (not getattr(self.reset, "subtracts_threshold", False) or (self.reset_decrement is not None and self.reset_decrement.shape == (n,)
                                       and np.all(self.reset_decrement >= 0)),
              "a soft-reset layer needs a non-negative reset_decrement per neuron"),
         ]
@@ -141,7 +144,7 @@ class IntegerLIF:
         m = np.zeros((n, n), np.float32)
         if self.lateral_topology != "none":
             m += self.lateral_weights.astype(np.float32) * (1 << self.weight_shift)
-        if self.reset == "soft":
+        if self.reset.subtracts_threshold:
             m[np.arange(n), np.arange(n)] -= self.reset_decrement
         return np.ascontiguousarray(m.T, dtype=np.float32) if m.any() else None
 
@@ -176,7 +179,7 @@ class IntegerLIF:
         decay = np.array([self.current_decay, self.voltage_decay], np.float64).reshape(2, 1, 1) / DECAY_ONE
         theta = self.threshold.astype(np.float64)
         m = self.spike_matrix
-        hard = self.reset == "hard"
+        hard = self.reset.zeroes_voltage
         clip_c, clip_v = self.saturation_reachable(T)
         for t in range(T):
             cv = state[t]
