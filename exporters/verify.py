@@ -158,6 +158,9 @@ def verify(log, reference: FloatReference, chunk: int = 512) -> dict:
             "float_actions": float_actions, "logged_actions": logged_action, "obs": obs}
 
 
+PLOT_STEPS = 400  # steps of the action trace drawn by --plot
+
+
 def plot_report(report: dict, log, path: str, reference: "FloatReference", min_agreement: float | None = None) -> None:
     """Actions of the log against the reference's (episodes marked), one step's rasters of the first layer
     (fixed point and reference), and spike agreement per layer against a threshold line (the
@@ -166,7 +169,8 @@ def plot_report(report: dict, log, path: str, reference: "FloatReference", min_a
 
     plt = pyplot()
 
-    fa, la = report["float_actions"], report["logged_actions"]
+    shown = min(len(report["float_actions"]), PLOT_STEPS)  # a longer trace is a solid band, not a plot
+    fa, la = report["float_actions"][:shown], report["logged_actions"][:shown]
     against = Path(reference.path).name if getattr(reference, "path", None) is not None else "the float actor"
     fig = plt.figure(figsize=(11, 7.5))
     ax = fig.add_subplot(2, 1, 1)
@@ -177,7 +181,8 @@ def plot_report(report: dict, log, path: str, reference: "FloatReference", min_a
     for k in range(1, len(steps)):
         if steps[k]["episode"] != steps[k - 1]["episode"]:
             ax.axvline(k, color="0.35", lw=0.8, ls=":")
-    ax.set_xlabel("logged step (all episodes in order; dotted lines: episode boundaries)")
+    ax.set_xlabel(f"logged step (the first {shown} of {report['steps']}, episodes in order; dotted lines: "
+                  "episode boundaries)")
     ax.set_ylabel("action (env units)")
     ax.set_title(f"actions: mean |error| {report['action_error_mean']:.4f}, max {report['action_error_max']:.4f}",
                  fontsize=9)
