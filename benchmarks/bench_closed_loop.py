@@ -47,7 +47,7 @@ class TimedBackend:
 
 def engine_loop(engine, env, steps: int, logger, model) -> tuple[float, float, float, int]:
     """The real lisan-run loop (runtime.closed_loop.run_episodes) over episodes until `steps` steps."""
-    from runtime.closed_loop import run_episodes
+    from lisan_deploy.runtime.closed_loop import run_episodes
 
     tenv, tback = TimedEnv(env), TimedBackend(engine)
     t0 = time.perf_counter()
@@ -84,17 +84,17 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(args.threads)
 
-    from exporters.float_spec import spec_from_actor
-    from exporters.netlist_export import build_netlist
+    from lisan_deploy.exporters.float_spec import spec_from_actor
+    from lisan_deploy.exporters.netlist_export import build_netlist
     from lisan_deploy.config import preset_config
     from lisan_deploy.energy import ENERGY_MODELS
     from lisan_deploy.envs import make_env
     from lisan_deploy.netlist import load_netlist
-    from runtime.engine import Engine
-    from runtime.mcap_log import RunLogger
-    from training.actor import build_actor
-    from training.checkpoint import load_actor
-    from training.evaluate import torch_policy
+    from lisan_deploy.runtime.engine import Engine
+    from lisan_deploy.runtime.mcap_log import RunLogger
+    from lisan_deploy.training.actor import build_actor
+    from lisan_deploy.training.checkpoint import load_actor
+    from lisan_deploy.training.evaluate import torch_policy
 
     if args.netlist:
         netlist = load_netlist(args.netlist)

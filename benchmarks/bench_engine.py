@@ -20,13 +20,13 @@ import time
 import numpy as np
 import torch
 
-from exporters.float_spec import spec_from_actor
-from exporters.netlist_export import build_netlist
+from lisan_deploy.exporters.float_spec import spec_from_actor
+from lisan_deploy.exporters.netlist_export import build_netlist
 from lisan_deploy.config import preset_config
-from runtime.engine import Engine
-from training.actor import build_actor
-from training import neurons
-from training.evaluate import torch_policy
+from lisan_deploy.runtime.engine import Engine
+from lisan_deploy.training.actor import build_actor
+from lisan_deploy.training import neurons
+from lisan_deploy.training.evaluate import torch_policy
 
 
 def time_per_call(fn, inputs, repeats: int) -> float:

@@ -32,10 +32,10 @@ from bench_training import env_sizes, filled_buffer  # noqa: E402
 from lisan_deploy.cli import count  # noqa: E402
 from lisan_deploy.config import preset_config  # noqa: E402
 from report import add_json_flag, print_report  # noqa: E402
-from training.actor import build_actor  # noqa: E402
-from training.bit_true import fixed_point_config  # noqa: E402
-from training.finetune import distill_update, teacher_of  # noqa: E402
-from training.td3 import TD3Agent, TD3Config  # noqa: E402
+from lisan_deploy.training.actor import build_actor  # noqa: E402
+from lisan_deploy.training.bit_true import fixed_point_config  # noqa: E402
+from lisan_deploy.training.finetune import distill_update, teacher_of  # noqa: E402
+from lisan_deploy.training.td3 import TD3Agent, TD3Config  # noqa: E402
 
 VARIANTS = ("float TD3", "bit-true TD3", "bit-true distill")
 

@@ -26,8 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a 
 
 from lisan_deploy.cli import count  # noqa: E402
 from report import add_json_flag, print_report  # noqa: E402
-from training.native import native_recurrence  # noqa: E402
-from training.neurons import NeuronParams, recurrence_backward_python, run_dynamics_python  # noqa: E402
+from lisan_deploy.training.native import native_recurrence  # noqa: E402
+from lisan_deploy.training.neurons import NeuronParams, recurrence_backward_python, run_dynamics_python  # noqa: E402
 
 HIDDEN = NeuronParams(0.5, 0.5, 0.5, 0.5, "hard")
 CASES = {  # name -> (neurons, params, lateral)
@@ -85,7 +85,7 @@ def in_update_us_per_call(updates: int, batch: int) -> dict:
     import numpy as np
 
     import bench_training
-    from training import neurons
+    from lisan_deploy.training import neurons
 
     agent = bench_training.make_agent("popsan", 11, 3, 1.0, batch, 0)
     buf = bench_training.filled_buffer(11, 3, 2000, 0)

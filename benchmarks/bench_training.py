@@ -33,11 +33,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a 
 from lisan_deploy.cli import count  # noqa: E402
 from lisan_deploy.config import preset_config  # noqa: E402
 from report import add_json_flag, print_report  # noqa: E402
-from training.actor import build_actor  # noqa: E402
-from training.buffer import ReplayBuffer  # noqa: E402
-from training.native import native_recurrence  # noqa: E402
-from training.reference import ReferenceActor  # noqa: E402
-from training.td3 import TD3Agent, TD3Config  # noqa: E402
+from lisan_deploy.training.actor import build_actor  # noqa: E402
+from lisan_deploy.training.buffer import ReplayBuffer  # noqa: E402
+from lisan_deploy.training.native import native_recurrence  # noqa: E402
+from lisan_deploy.training.reference import ReferenceActor  # noqa: E402
+from lisan_deploy.training.td3 import TD3Agent, TD3Config  # noqa: E402
 
 PRESETS = ("dan", "popsan", "popsan-sr", "popsan-li", "lisan")
 REFERENCE = "popsan (reference)"

@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a 
 
 
 def load_popsan(folder: Path):
-    from training.popsan_import import actor_from_popsan
+    from lisan_deploy.training.popsan_import import actor_from_popsan
 
     state = torch.load(folder / "actor_state_dict.pt", map_location="cpu", weights_only=True)
     stats = json.loads((folder / "obs_normalization.json").read_text())
@@ -48,16 +48,16 @@ def main() -> int:
     args = p.parse_args()
     torch.set_num_threads(1)
 
-    from exporters.fidelity import open_loop_fidelity
-    from exporters.float_spec import spec_from_actor
-    from exporters.netlist_export import build_netlist
+    from lisan_deploy.exporters.fidelity import open_loop_fidelity
+    from lisan_deploy.exporters.float_spec import spec_from_actor
+    from lisan_deploy.exporters.netlist_export import build_netlist
     from lisan_deploy.provenance import environment_versions, versions_line
     from lisan_deploy.rollout import episode_returns, rollout_observations
     from lisan_deploy.stats import compare_returns
-    from runtime.engine import Engine
-    from training.checkpoint import checkpoint_fixed_point, load_actor
-    from training.evaluate import torch_policy
-    from training.finetune import integer_engine
+    from lisan_deploy.runtime.engine import Engine
+    from lisan_deploy.training.checkpoint import checkpoint_fixed_point, load_actor
+    from lisan_deploy.training.evaluate import torch_policy
+    from lisan_deploy.training.finetune import integer_engine
 
     if args.popsan:
         actor, env_id = load_popsan(Path(args.popsan))

@@ -15,8 +15,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
 from lisan_deploy.rollout import episode_returns  # noqa: E402
-from training.checkpoint import load_actor  # noqa: E402
-from training.evaluate import torch_policy  # noqa: E402
+from lisan_deploy.training.checkpoint import load_actor  # noqa: E402
+from lisan_deploy.training.evaluate import torch_policy  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -36,8 +36,8 @@ def main() -> int:
     from fidelity import load_popsan
 
     from lisan_deploy.rollout import rollout_observations
-    from training.checkpoint import load_actor
-    from training.evaluate import torch_policy
+    from lisan_deploy.training.checkpoint import load_actor
+    from lisan_deploy.training.evaluate import torch_policy
 
     if args.popsan:
         actor, env_id = load_popsan(Path(args.popsan))

@@ -71,8 +71,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from lisan_deploy.atomic import write_bytes_atomic
     from lisan_deploy.netlist import save_netlist
-    from runtime.engine import Engine
-    from training.checkpoint import checkpoint_fixed_point, load_actor
+    from lisan_deploy.runtime.engine import Engine
+    from lisan_deploy.training.checkpoint import checkpoint_fixed_point, load_actor
 
     from lisan_deploy.rollout import rollout_observations
 
@@ -125,7 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         obs = load_observations(args.calibration_obs, netlist.obs_dim)
         source = f"file {Path(args.calibration_obs).name}"
     elif args.calibration_episodes > 0:
-        from training.evaluate import torch_policy
+        from lisan_deploy.training.evaluate import torch_policy
 
         policy, who = (torch_policy(actor), "float-actor") if fixed is None else (engine.act, "integer-actor")
         obs = rollout_observations(policy, ckpt["env_id"], args.calibration_episodes, args.seed, args.max_steps)
@@ -138,7 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     reference = actor
     if fixed is not None:  # the trained actor is the bit-true one: agreement must be exact
-        from training.bit_true import BitTrueActor
+        from lisan_deploy.training.bit_true import BitTrueActor
 
         reference = BitTrueActor(actor, fixed)
     stats["fidelity_on_calibration"] = open_loop_fidelity(reference, engine, obs)

@@ -15,6 +15,7 @@ from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint import GaussianEncoder, IntegerDecoder, IntegerLIF, ObservationQuantizer
 from lisan_deploy.fixedpoint.arith import ACTION_FRAC_BITS, INT32_MAX, STATE_MAX, quantize_decay, symmetric_limit
 from lisan_deploy.fixedpoint.bounds import layer_bounds
+from lisan_deploy.fixedpoint.encoder import CODINGS as DEPLOYABLE_CODINGS
 from lisan_deploy.fixedpoint.lif import lateral_mask
 from lisan_deploy.config import OBS_NORM_EPS as EPS
 
@@ -48,9 +49,9 @@ def gaussian_table(frac_bits: int = GAUSS_TABLE_FRAC_BITS, stim_bits: int = STIM
 
 def quantize_encoder(mu: np.ndarray, sigma: np.ndarray, coding: str, timesteps: int, threshold: float,
                      obs_frac_bits: int, q_max: int) -> GaussianEncoder:
-    if coding not in ("pop-det", "pop"):
+    if coding not in DEPLOYABLE_CODINGS:
         raise LisanError(f"coding {coding!r} cannot be exported: it needs a random number generator on chip, "
-                         "which this netlist version does not specify (pop-det and pop deploy)")
+                         f"which this netlist version does not specify ({' and '.join(DEPLOYABLE_CODINGS)} deploy)")
     centers = np.rint(np.asarray(mu) * (1 << obs_frac_bits)).astype(np.int64)
     width = np.abs(np.asarray(sigma, np.float64))
     if np.any(width < 1e-6):

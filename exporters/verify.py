@@ -16,8 +16,8 @@ import numpy as np
 
 from lisan_deploy.atomic import check_writable
 from lisan_deploy.cli import HelpFormatter, add_version, examples, real, run_main
-from lisan_deploy.errors import LisanError
-from runtime.raster import unpack_layer
+from lisan_deploy.errors import LisanError, shorten
+from lisan_deploy.runtime.raster import unpack_layer
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -75,7 +75,7 @@ class FloatReference:
             try:
                 self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
             except Exception as exc:
-                raise LisanError(f"{path}: not a loadable ONNX model ({str(exc).splitlines()[0][:100]})") from None
+                raise LisanError(f"{path}: not a loadable ONNX model ({shorten(str(exc).splitlines()[0], 100)})") from None
             names = {o.name for o in self.session.get_outputs()}
             self.outputs = ["action", *[f"spikes_{i}" for i in range(len(netlist.layers))]]
             if not set(self.outputs) <= names:
@@ -83,7 +83,7 @@ class FloatReference:
             check_onnx_sizes(path, self.session, netlist)
             self.actor = self.fixed_point = None
         else:
-            from training.checkpoint import checkpoint_fixed_point, load_actor
+            from lisan_deploy.training.checkpoint import checkpoint_fixed_point, load_actor
 
             from .netlist_export import file_sha256
 
@@ -114,7 +114,7 @@ class FloatReference:
 
         actor = self.actor
         if self.fixed_point is not None:
-            from training.bit_true import BitTrueActor
+            from lisan_deploy.training.bit_true import BitTrueActor
 
             actor = BitTrueActor(actor, self.fixed_point)
         with torch.no_grad():
@@ -224,7 +224,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.plot:
         check_writable(args.plot)
     from lisan_deploy.netlist import Netlist
-    from runtime.mcap_read import read_run_log
+    from lisan_deploy.runtime.mcap_read import read_run_log
 
     log = read_run_log(args.log)
     log.require_lisan()

@@ -20,7 +20,7 @@ import numpy as np
 
 from .arrays import decode_array, encode_array
 from .atomic import write_text_atomic
-from .errors import LisanError
+from .errors import LisanError, shorten
 from .fixedpoint import GaussianEncoder, IntegerDecoder, IntegerLIF, ObservationQuantizer
 from .fixedpoint.arith import symmetric_limit
 from .fixedpoint.reset import Reset
@@ -233,7 +233,7 @@ def validate_document(doc) -> None:
     error = jsonschema.exceptions.best_match(jsonschema.Draft202012Validator(schema()).iter_errors(doc))
     if error is not None:
         where = "/".join(str(p) for p in error.absolute_path) or "(top level)"
-        raise LisanError(f"netlist fails its schema at {where}: {error.message[:160]}")
+        raise LisanError(f"netlist fails its schema at {where}: {shorten(error.message, 160)}")
 
 
 def schema_problems(doc, limit: int = 20) -> list[str]:
@@ -248,7 +248,7 @@ def schema_problems(doc, limit: int = 20) -> list[str]:
     import jsonschema
 
     errors = sorted(jsonschema.Draft202012Validator(schema()).iter_errors(doc), key=lambda e: list(e.absolute_path))
-    out = [f"fails its schema at {'/'.join(str(p) for p in e.absolute_path) or '(top level)'}: {e.message[:160]}"
+    out = [f"fails its schema at {'/'.join(str(p) for p in e.absolute_path) or '(top level)'}: {shorten(e.message, 160)}"
            for e in errors[:limit]]
     if len(errors) > limit:
         out.append(f"... and {len(errors) - limit} more schema violation(s)")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lisan_deploy.errors import LisanError
+from lisan_deploy.errors import LisanError, shorten
 from lisan_deploy.netlist import Netlist
 
 from .engine import Engine, EngineResult
@@ -29,7 +29,7 @@ class OnnxBackend:
         try:
             self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types for a bad file
-            raise LisanError(f"{path}: not a loadable ONNX model ({str(exc).splitlines()[0][:120]})") from None
+            raise LisanError(f"{path}: not a loadable ONNX model ({shorten(str(exc).splitlines()[0])})") from None
         meta = self.session.get_modelmeta().custom_metadata_map
         if meta.get("netlist_content_hash") != content_hash:
             raise LisanError(f"{path} was not exported from this netlist (content hash differs)")

@@ -14,7 +14,7 @@ import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lisan_deploy.errors import LisanError
+from lisan_deploy.errors import LisanError, shorten
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "lisan-run"
@@ -156,5 +156,5 @@ def read_run_log(path: str | Path) -> RunLog:
                 else:
                     handle(rec)
         except (McapError, EOFError, struct.error, ValueError, KeyError) as exc:
-            log.problem = f"{type(exc).__name__}: {str(exc)[:120]}".rstrip(": ")
+            log.problem = f"{type(exc).__name__}: {shorten(str(exc))}".rstrip(": ")
     return log

@@ -17,9 +17,9 @@ from types import SimpleNamespace
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-MODULES = {"lisan-run": "runtime.cli", "lisan-inspect": "runtime.inspect_cli", "lisan-verify": "exporters.verify",
-           "lisan-export": "exporters.cli", "lisan-train": "training.cli", "lisan-energy": "runtime.energy_cli",
-           "lisan-import": "training.import_cli", "lisan-netlist": "lisan_deploy.netlist_cli"}
+MODULES = {"lisan-run": "lisan_deploy.runtime.cli", "lisan-inspect": "lisan_deploy.runtime.inspect_cli", "lisan-verify": "lisan_deploy.exporters.verify",
+           "lisan-export": "lisan_deploy.exporters.cli", "lisan-train": "lisan_deploy.training.cli", "lisan-energy": "lisan_deploy.runtime.energy_cli",
+           "lisan-import": "lisan_deploy.training.import_cli", "lisan-netlist": "lisan_deploy.netlist_cli"}
 _CACHE: dict = {}
 
 
@@ -86,8 +86,8 @@ def exported(tmp_path_factory) -> SimpleNamespace:
     import torch
 
     from lisan_deploy.config import preset_config
-    from training.actor import build_actor
-    from training.checkpoint import actor_checkpoint, save_torch_atomic
+    from lisan_deploy.training.actor import build_actor
+    from lisan_deploy.training.checkpoint import actor_checkpoint, save_torch_atomic
 
     d = tmp_path_factory.mktemp("lisan_run")
     torch.manual_seed(0)
@@ -143,7 +143,7 @@ def perturbed_onnx(tmp_path_factory):
         return _CACHE["perturbed"]
     from dataclasses import replace
 
-    from exporters.onnx_int import build_integer_onnx
+    from lisan_deploy.exporters.onnx_int import build_integer_onnx
     from lisan_deploy.netlist import load_netlist
 
     ex = exported(tmp_path_factory)

@@ -27,12 +27,12 @@ def assert_argparse_error(res, prog: str, flag: str, fragment: str) -> None:
 def results(tmp_path_factory):
     import torch
 
-    from exporters.onnx_float import build_float_onnx
-    from exporters.float_spec import spec_from_actor
-    from training.actor import build_actor
-    from training.checkpoint import actor_checkpoint, save_torch_atomic
-    from training.td3 import TD3Config
-    from training.train import LoopConfig, RunConfig
+    from lisan_deploy.exporters.onnx_float import build_float_onnx
+    from lisan_deploy.exporters.float_spec import spec_from_actor
+    from lisan_deploy.training.actor import build_actor
+    from lisan_deploy.training.checkpoint import actor_checkpoint, save_torch_atomic
+    from lisan_deploy.training.td3 import TD3Config
+    from lisan_deploy.training.train import LoopConfig, RunConfig
 
     runs = logged_runs(tmp_path_factory)
     ex = runs.ex
@@ -159,7 +159,7 @@ def test_atomic_writes_name_the_users_path(tmp_path):
 
 
 def test_import_statistics_must_be_finite(tmp_path):
-    from training.import_cli import load_stats
+    from lisan_deploy.training.import_cli import load_stats
 
     path = tmp_path / "stats.json"
     path.write_text(json.dumps({"mean": [0.0, float("nan")], "var": [1.0, 1.0]}))

@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 import torch
 
-from exporters.float_spec import spec_from_actor
-from exporters.netlist_export import build_netlist
+from lisan_deploy.exporters.float_spec import spec_from_actor
+from lisan_deploy.exporters.netlist_export import build_netlist
 from lisan_deploy.config import FixedPointConfig
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint import STATE_MAX
-from runtime.engine import Engine
+from lisan_deploy.runtime.engine import Engine
 from test_onnx_export import CASES, hopper_obs, make_actor, observations  # noqa: F401 (hopper_obs: a fixture)
-from training.bit_true import BitTrueActor, bit_true_forward, fixed_point_config
+from lisan_deploy.training.bit_true import BitTrueActor, bit_true_forward, fixed_point_config
 
 pytestmark = pytest.mark.filterwarnings("ignore:overflow encountered in multiply:RuntimeWarning")
 

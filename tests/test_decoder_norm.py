@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from training.decoder import PopulationDecoder
-from training.normalizer import EPS, RunningNorm
+from lisan_deploy.training.decoder import PopulationDecoder
+from lisan_deploy.training.normalizer import EPS, RunningNorm
 
 
 def test_decoder_by_hand():

@@ -9,7 +9,7 @@ import math
 import pytest
 import torch
 
-from training.encoders import PopulationEncoder
+from lisan_deploy.training.encoders import PopulationEncoder
 
 THETA = 0.999
 

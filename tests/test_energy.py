@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 import torch
 
-from exporters.float_spec import spec_from_actor
-from exporters.netlist_export import build_netlist
+from lisan_deploy.exporters.float_spec import spec_from_actor
+from lisan_deploy.exporters.netlist_export import build_netlist
 from lisan_deploy.config import preset_config
 from lisan_deploy.energy import ENERGY_MODELS, load_energy_model, stage_energy_pj
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint.lif import lateral_mask
 from lisan_deploy.synops import ann_macs, count_per_sample
-from runtime.engine import Engine
-from training.actor import build_actor
+from lisan_deploy.runtime.engine import Engine
+from lisan_deploy.training.actor import build_actor
 
 
 def netlist_for(**overrides):
@@ -113,11 +113,11 @@ def test_lisan_energy_cli(tmp_path):
 
     netlist = netlist_for()
     res = Engine(netlist).run(np.random.default_rng(2).normal(size=(20, 5)).astype(np.float32))
-    from exporters.calibrate import spike_statistics
+    from lisan_deploy.exporters.calibrate import spike_statistics
 
     path = tmp_path / "n.netlist.json"
     save_netlist(netlist.with_meta(stats=spike_statistics(netlist, res, (24, 16), "test")), path)
-    out = subprocess.run([sys.executable, "-m", "runtime.energy_cli", str(path), "--json", "--control-rate", "125"],
+    out = subprocess.run([sys.executable, "-m", "lisan_deploy.runtime.energy_cli", str(path), "--json", "--control-rate", "125"],
                          capture_output=True, text=True, check=True)
     r = json.loads(out.stdout)
     counts = count_per_sample(netlist, res.encoder, res.spikes)
@@ -126,6 +126,6 @@ def test_lisan_energy_cli(tmp_path):
     total = r["totals"]["energy_pj_per_inference"]
     assert r["totals"]["power_uw"] == pytest.approx(total * 125 / 1e6)
     assert r["sensitivity"]["energy_pj_at_2x_rate"] == pytest.approx(total + r["totals"]["synops_per_inference"] * 0.1)
-    bad = subprocess.run([sys.executable, "-m", "runtime.energy_cli", str(path), "--model", str(tmp_path / "none.json"),
+    bad = subprocess.run([sys.executable, "-m", "lisan_deploy.runtime.energy_cli", str(path), "--model", str(tmp_path / "none.json"),
                           "--control-rate", "1"], capture_output=True, text=True)
     assert bad.returncode != 0 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

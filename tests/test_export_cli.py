@@ -16,9 +16,9 @@ import torch
 
 from lisan_deploy.config import preset_config
 from lisan_deploy.netlist import load_netlist
-from runtime.engine import Engine
-from training.actor import build_actor
-from training.checkpoint import actor_checkpoint, save_torch_atomic
+from lisan_deploy.runtime.engine import Engine
+from lisan_deploy.training.actor import build_actor
+from lisan_deploy.training.checkpoint import actor_checkpoint, save_torch_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,7 +32,7 @@ def small_actor(preset="lisan"):
 
 def start(*args, cwd):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), OMP_NUM_THREADS="1")
-    return subprocess.Popen([sys.executable, "-m", "exporters.cli", *map(str, args)], cwd=cwd, env=env,
+    return subprocess.Popen([sys.executable, "-m", "lisan_deploy.exporters.cli", *map(str, args)], cwd=cwd, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -17,11 +17,11 @@ import torch
 from _lisan_run_common import assert_one_line_error
 from lisan_deploy.rollout import rollout_observations
 from test_train import assert_same_weights, pendulum_run, weights
-from training.checkpoint import checkpoint_fixed_point, load_actor, load_torch_file
-from training.cli import main as train_main
-from training.evaluate import torch_policy
-from training.finetune import integer_engine, load_source
-from training.train import resume_run, start_run
+from lisan_deploy.training.checkpoint import checkpoint_fixed_point, load_actor, load_torch_file
+from lisan_deploy.training.cli import main as train_main
+from lisan_deploy.training.evaluate import torch_policy
+from lisan_deploy.training.finetune import integer_engine, load_source
+from lisan_deploy.training.train import resume_run, start_run
 
 
 @pytest.fixture(scope="module")
@@ -60,9 +60,9 @@ def test_distillation_brings_the_integer_actor_to_the_float_actor(preset):
     """3-bit post-training rounding moves a Hopper-sized actor's actions; 200 distillation steps on its
     observations cut the mean squared action difference to the float actor by at least a fifth."""
     from test_onnx_export import make_actor
-    from training.bit_true import bit_true_forward, fixed_point_config
-    from training.finetune import distill_update, teacher_of
-    from training.td3 import TD3Agent, TD3Config
+    from lisan_deploy.training.bit_true import bit_true_forward, fixed_point_config
+    from lisan_deploy.training.finetune import distill_update, teacher_of
+    from lisan_deploy.training.td3 import TD3Agent, TD3Config
 
     teacher = make_actor(preset, hot=True)
     rng = np.random.default_rng(0)
@@ -87,9 +87,9 @@ def test_td3_target_integers_follow_the_target_actor():
     """The target actor's integers are quantized once per target update: after every update they are
     those of the target actor as it is then (optimiser and lerp kernels do not bump tensor versions)."""
     from test_onnx_export import make_actor
-    from training.bit_true import bit_true_forward, fixed_point_config
-    from training.buffer import ReplayBuffer
-    from training.td3 import TD3Agent, TD3Config
+    from lisan_deploy.training.bit_true import bit_true_forward, fixed_point_config
+    from lisan_deploy.training.buffer import ReplayBuffer
+    from lisan_deploy.training.td3 import TD3Agent, TD3Config
 
     actor = make_actor("lisan", hot=True).train()
     fp = fixed_point_config(actor, 8)
@@ -112,9 +112,9 @@ def test_td3_target_integers_follow_the_target_actor():
 
 def test_export_of_a_fine_tuned_checkpoint_is_its_integer_actor(source, tmp_path):
     out = fine_tune(tmp_path / "ft", source["actor"], "--fixed-point", "6", "--steps", "400", "--actor-lr", "1e-3")
-    from exporters.cli import main as export_main
+    from lisan_deploy.exporters.cli import main as export_main
     from lisan_deploy.netlist import load_netlist
-    from training.bit_true import BitTrueActor
+    from lisan_deploy.training.bit_true import BitTrueActor
 
     assert export_main([str(out / "latest.pt"), "--quiet", "--calibration-episodes", "1", "--max-steps", "50"]) == 0
     net = load_netlist(out / "latest.int6.netlist.json")
@@ -125,13 +125,13 @@ def test_export_of_a_fine_tuned_checkpoint_is_its_integer_actor(source, tmp_path
     fidelity = net.stats["fidelity_on_calibration"]
     assert all(r["agreement"] == 1.0 for r in fidelity["layers"]) and fidelity["action_error_max"] == 0.0
     obs = np.random.default_rng(0).normal(0, 2, (500, 3)).astype(np.float32)
-    from runtime.engine import Engine
+    from lisan_deploy.runtime.engine import Engine
 
     want = Engine(net).run(obs).action
     assert np.array_equal(BitTrueActor(actor, fp)(torch.as_tensor(obs)).detach().numpy(), want)
     # the closed loop, logged, verified against the checkpoint: exact
-    from exporters.verify import main as verify_main
-    from runtime.cli import main as run_main
+    from lisan_deploy.exporters.verify import main as verify_main
+    from lisan_deploy.runtime.cli import main as run_main
 
     log = tmp_path / "run.mcap"
     assert run_main([str(out / "latest.int6.netlist.json"), "--env", "Pendulum-v1", "--episodes", "2", "--max-steps",
@@ -166,7 +166,7 @@ def test_td3_from_a_bare_actor_warms_the_critics_first(source, tmp_path):
 def test_td3_from_a_run_directory_continues_its_critics_and_buffer(source):
     src = load_source(source["run"])
     state = src.state
-    from training.cli import build_parser, start_fine_tune
+    from lisan_deploy.training.cli import build_parser, start_fine_tune
 
     args = build_parser().parse_args(["--fixed-point", "8", "--init", str(source["run"]), "--fine-tune", "td3",
                                       "--steps", "200", "--out", str(source["run"].parent / "from-run")])
@@ -202,7 +202,7 @@ def test_bad_fine_tuning_input_is_one_line_and_writes_nothing(source, tmp_path):
         "actor-flag": (["--fixed-point", "8", "--init", str(source["actor"]), "--hidden", "8", "8"], "--hidden"),
         "other-env": (["--fixed-point", "8", "--init", str(source["actor"]), "--env", "hopper"], "Pendulum-v1"),
     }
-    procs = {name: subprocess.run([sys.executable, "-m", "training.cli", *argv, "--out", str(tmp_path / name),
+    procs = {name: subprocess.run([sys.executable, "-m", "lisan_deploy.training.cli", *argv, "--out", str(tmp_path / name),
                                    "--steps", "200"], capture_output=True, text=True, timeout=120)
              for name, (argv, _) in cases.items()}
     for name, (_, fragment) in cases.items():
@@ -213,7 +213,7 @@ def test_bad_fine_tuning_input_is_one_line_and_writes_nothing(source, tmp_path):
             assert_one_line_error(procs[name], "lisan-train", fragment)
         assert not (tmp_path / name).exists(), name
     # export: a width other than the checkpoint's own
-    res = subprocess.run([sys.executable, "-m", "exporters.cli", str(fixed / "latest.pt"), "--bits", "4",
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(fixed / "latest.pt"), "--bits", "4",
                           "--out-dir", str(tmp_path / "export")], capture_output=True, text=True, timeout=120)
     assert_one_line_error(res, "lisan-export", "fine-tuned at 8 bits")
     assert not (tmp_path / "export").exists()

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from exporters.fidelity import open_loop_fidelity
-from exporters.float_spec import spec_from_actor
-from exporters.netlist_export import build_netlist
-from runtime.engine import Engine
-from training.popsan_import import actor_from_popsan
+from lisan_deploy.exporters.fidelity import open_loop_fidelity
+from lisan_deploy.exporters.float_spec import spec_from_actor
+from lisan_deploy.exporters.netlist_export import build_netlist
+from lisan_deploy.runtime.engine import Engine
+from lisan_deploy.training.popsan_import import actor_from_popsan
 
 POPSAN = Path(__file__).resolve().parents[2] / "shared" / "external" / "popsan-halfcheetah"
 

@@ -14,13 +14,13 @@ import pytest
 import torch
 
 from _lisan_run_common import assert_one_line_error, copy_log, logged_runs, perturbed_onnx, run, run_all
-from exporters.fidelity import open_loop_fidelity
+from lisan_deploy.exporters.fidelity import open_loop_fidelity
 from lisan_deploy.cli import run_main
 from lisan_deploy.netlist import load_netlist
 from mcap.writer import Writer
-from runtime.engine import Engine
-from runtime.mcap_read import read_run_log
-from training.checkpoint import load_actor, save_torch_atomic
+from lisan_deploy.runtime.engine import Engine
+from lisan_deploy.runtime.mcap_read import read_run_log
+from lisan_deploy.training.checkpoint import load_actor, save_torch_atomic
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def test_perturbed_onnx_is_detected(runs, verified, capsys):
     log, obs = logged(runs.numpy)
     well_formed(report, len(obs), verified["perturbed"])
     # Independent: the perturbed netlist's engine against the logged rasters, layer by layer.
-    from runtime.raster import unpack_layer
+    from lisan_deploy.runtime.raster import unpack_layer
 
     mine = Engine(verified["perturbed"]).run(obs)
     for r, layer, spikes in zip(report["layers"], verified["perturbed"].layers, mine.spikes):
@@ -190,8 +190,8 @@ def bad(runs, tmp_path_factory):
     import torch as _torch
 
     from lisan_deploy.config import preset_config
-    from training.actor import build_actor
-    from training.checkpoint import actor_checkpoint
+    from lisan_deploy.training.actor import build_actor
+    from lisan_deploy.training.checkpoint import actor_checkpoint
 
     _torch.manual_seed(1)
     other = build_actor(preset_config("lisan", obs_dim=11, act_dim=3, act_limit=1.0, hidden=(16, 16)))
@@ -217,8 +217,8 @@ def _path(bad, runs, name):
 
 
 def call(capsys, prog, argv):
-    from exporters import verify
-    from runtime import inspect_cli
+    from lisan_deploy.exporters import verify
+    from lisan_deploy.runtime import inspect_cli
 
     main = {"lisan-inspect": inspect_cli.main, "lisan-verify": verify.main}[prog]
     capsys.readouterr()

@@ -35,7 +35,7 @@ TINY = textwrap.dedent("""\
 DRIVER = textwrap.dedent("""\
     import sys
     from pathlib import Path
-    import training.native as native
+    import lisan_deploy.training.native as native
     native.SOURCE = Path(sys.argv[1])  # the tiny extension in place of the kernel, through the same path
     print("loaded", getattr(native.native_recurrence(), "VARIANT", None))
     """)
@@ -125,7 +125,7 @@ def test_each_source_and_toolchain_builds_once_in_a_shared_cache(tmp_path):
 
 
 def test_the_build_key_covers_source_and_toolchain():
-    from training.native import build_key, toolchain
+    from lisan_deploy.training.native import build_key, toolchain
 
     tools = toolchain()
     assert {"compiler", "torch", "python", "cflags", "cpu"} <= set(tools)

@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from exporters.float_spec import spec_from_actor
-from exporters.netlist_export import build_netlist
+from lisan_deploy.exporters.float_spec import spec_from_actor
+from lisan_deploy.exporters.netlist_export import build_netlist
 from lisan_deploy.arrays import decode_array, encode_array
 from lisan_deploy.config import preset_config
 from lisan_deploy.errors import LisanError
 from lisan_deploy.netlist import Netlist, content_hash, load_netlist, save_netlist, schema, validate_document
-from runtime.engine import Engine
-from training.actor import build_actor
+from lisan_deploy.runtime.engine import Engine
+from lisan_deploy.training.actor import build_actor
 
 
 def make_netlist(preset="lisan", bits=8, **kw):
@@ -306,3 +306,21 @@ def test_failed_serialisation_keeps_the_old_file(netlist, tmp_path, monkeypatch)
         save_netlist(make_netlist("popsan", 4), path)
     monkeypatch.undo()
     assert path.read_bytes() == old and os.listdir(tmp_path) == ["n.json"]
+
+
+def test_the_schema_names_what_the_code_names():
+    """Resets, deployable codings and topologies are defined once in code; the JSON Schema lists the same."""
+    import json
+    from importlib import resources
+
+    from lisan_deploy.config import CODINGS
+    from lisan_deploy.fixedpoint.encoder import CODINGS as DEPLOYABLE
+    from lisan_deploy.fixedpoint.lif import TOPOLOGIES
+    from lisan_deploy.fixedpoint.reset import RESETS, Reset
+
+    schema = json.loads(resources.files("lisan_deploy").joinpath("schemas/netlist.schema.json").read_text())
+    text = json.dumps(schema)
+    assert f'"reset": {{"enum": {json.dumps(list(RESETS))}}}' in text
+    assert f'"coding": {{"enum": {json.dumps(list(DEPLOYABLE))}}}' in text
+    assert f'"topology": {{"enum": {json.dumps(list(TOPOLOGIES))}}}' in text
+    assert set(DEPLOYABLE) <= set(CODINGS) and RESETS == tuple(m.value for m in Reset)

@@ -15,12 +15,12 @@ import pytest
 import torch
 
 from lisan_deploy.config import preset_config
-from training.actor import SpikingActor, build_actor
-from training.native import native_recurrence
-from training.neurons import (NeuronParams, SpikingLayer, SpikingRecurrence, lateral_mask, recurrence_backward_python,
+from lisan_deploy.training.actor import SpikingActor, build_actor
+from lisan_deploy.training.native import native_recurrence
+from lisan_deploy.training.neurons import (NeuronParams, SpikingLayer, SpikingRecurrence, lateral_mask, recurrence_backward_python,
                               run_dynamics_python)
-from training.reference import reference_policy
-from training.surrogate import SpikeFunction
+from lisan_deploy.training.reference import reference_policy
+from lisan_deploy.training.surrogate import SpikeFunction
 
 A, BETA, VTH, WIN = 0.5, 0.75, 0.5, 0.5  # current decay differs from voltage decay on purpose
 
@@ -283,7 +283,7 @@ CASES += [("popsan-li", "pop-det", {"lateral": "band", "lateral_k": 6})]
 def implementation(request, monkeypatch):
     """Run a test with the native kernel and again with the Python loops (the fallback)."""
     if request.param == "python":
-        monkeypatch.setattr("training.neurons.native_recurrence", lambda: None)
+        monkeypatch.setattr("lisan_deploy.training.neurons.native_recurrence", lambda: None)
     elif native_recurrence() is None:
         pytest.skip("native kernel unavailable (no C++ compiler)")
     return request.param

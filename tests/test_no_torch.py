@@ -8,11 +8,11 @@ import sys
 
 import torch
 
-from exporters.float_spec import spec_from_actor
-from exporters.netlist_export import build_netlist
+from lisan_deploy.exporters.float_spec import spec_from_actor
+from lisan_deploy.exporters.netlist_export import build_netlist
 from lisan_deploy.config import preset_config
 from lisan_deploy.netlist import save_netlist
-from training.actor import build_actor
+from lisan_deploy.training.actor import build_actor
 
 BLOCK_TORCH = "import sys; sys.modules['torch'] = None\n"
 
@@ -23,7 +23,7 @@ def test_lisan_run_without_torch(tmp_path):
     path = tmp_path / "a.int8.netlist.json"
     save_netlist(build_netlist(spec_from_actor(actor), 8, {"preset": "lisan", "env_id": "Hopper-v5"}), path)
     code = BLOCK_TORCH + (
-        "from runtime.cli import main\n"
+        "from lisan_deploy.runtime.cli import main\n"
         f"raise SystemExit(main([{str(path)!r}, '--max-steps', '20', '--json', '--log', {str(tmp_path / 'r.mcap')!r}]))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -33,8 +33,8 @@ def test_lisan_run_without_torch(tmp_path):
         "import torch\n")  # the block itself works: importing torch fails
     assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode != 0
     code = BLOCK_TORCH + (
-        "from runtime.inspect_cli import main as inspect\n"
-        "from runtime.energy_cli import main as energy\n"
+        "from lisan_deploy.runtime.inspect_cli import main as inspect\n"
+        "from lisan_deploy.runtime.energy_cli import main as energy\n"
         f"assert inspect([{str(tmp_path / 'r.mcap')!r}, '--json']) == 0\n"
         f"assert energy([{str(path)!r}, '--log', {str(tmp_path / 'r.mcap')!r}, '--control-rate', '125', '--json']) == 0\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

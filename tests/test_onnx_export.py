@@ -16,16 +16,16 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from exporters.float_spec import spec_from_actor
-from exporters.netlist_export import build_netlist
-from exporters.onnx_float import build_float_onnx
-from exporters.onnx_int import build_integer_onnx
+from lisan_deploy.exporters.float_spec import spec_from_actor
+from lisan_deploy.exporters.netlist_export import build_netlist
+from lisan_deploy.exporters.onnx_float import build_float_onnx
+from lisan_deploy.exporters.onnx_int import build_integer_onnx
 from lisan_deploy.config import preset_config
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint import STATE_MAX
 from lisan_deploy.netlist import Netlist
-from runtime.engine import Engine
-from training.actor import build_actor
+from lisan_deploy.runtime.engine import Engine
+from lisan_deploy.training.actor import build_actor
 
 OBS_DIM, ACT_DIM = 11, 3  # Hopper-v5
 

@@ -55,8 +55,8 @@ def labelled(ax) -> None:
 
 
 def test_inspect_plot(made, figures, tmp_path):
-    from runtime.inspect_cli import plot_log
-    from runtime.mcap_read import read_run_log
+    from lisan_deploy.runtime.inspect_cli import plot_log
+    from lisan_deploy.runtime.mcap_read import read_run_log
 
     runs, _, _ = made
     plot_log(read_run_log(runs.numpy), str(tmp_path / "i.png"))
@@ -82,7 +82,7 @@ def test_energy_plot_names_the_netlist(made, figures, tmp_path):
     import subprocess
     import sys
 
-    from runtime import energy_cli
+    from lisan_deploy.runtime import energy_cli
 
     runs, _, _ = made
     energy_cli.main([str(runs.ex.netlist), "--log", str(runs.numpy), "--plot", str(tmp_path / "e.png"), "--quiet"])
@@ -95,7 +95,7 @@ def test_energy_plot_names_the_netlist(made, figures, tmp_path):
 
 
 def test_verify_plot(made, figures, tmp_path):
-    from exporters import verify
+    from lisan_deploy.exporters import verify
 
     runs, _, _ = made
     assert verify.main([str(runs.numpy), "--against", str(runs.ex.ckpt), "--plot", str(tmp_path / "v.png"),

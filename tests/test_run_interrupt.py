@@ -15,7 +15,7 @@ import pytest
 from _lisan_run_common import exported, read_mcap, run, start
 from lisan_deploy.netlist import load_netlist
 from mcap.reader import make_reader
-from runtime.engine import Engine
+from lisan_deploy.runtime.engine import Engine
 
 CHUNK = 256 * 1024
 
@@ -69,7 +69,7 @@ def test_killed_run_is_reported_truncated_and_its_chunks_recovered(stopped):
     assert s["chunks"] >= 2 and s["attachments"] == ["netlist.json"]
     counts = {c["topic"]: c["messages"] for c in s["channels"]}
 
-    from runtime.mcap_read import read_run_log
+    from lisan_deploy.runtime.mcap_read import read_run_log
 
     log = read_run_log(path)
     assert not log.complete

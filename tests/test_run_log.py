@@ -15,7 +15,7 @@ import pytest
 from _lisan_run_common import logged_runs, read_mcap, run
 from lisan_deploy import __version__
 from lisan_deploy.netlist import load_netlist
-from runtime.engine import Engine
+from lisan_deploy.runtime.engine import Engine
 
 
 @pytest.fixture(scope="module")

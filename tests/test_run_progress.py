@@ -49,7 +49,7 @@ def test_a_cap_below_the_limit_says_nothing_and_fills_the_bar(tmp_path_factory):
 def test_without_an_episode_limit_the_bar_counts_episodes():
     from types import SimpleNamespace
 
-    from runtime.cli import Progress, capped_max_steps, env_limit
+    from lisan_deploy.runtime.cli import Progress, capped_max_steps, env_limit
 
     class Bar:
         def __init__(self, **kw):

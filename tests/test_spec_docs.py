@@ -88,7 +88,7 @@ def test_the_documented_serialisation_gives_the_content_hash(tmp_path_factory):
 
 
 def test_raster_packing_is_flattened_lsb_first():
-    from runtime.raster import pack_spikes
+    from lisan_deploy.runtime.raster import pack_spikes
 
     rng = np.random.default_rng(0)
     raster = (rng.random((5, 13)) < 0.4).astype(np.uint8)  # N = 13: rows do not start on a byte boundary

@@ -13,10 +13,10 @@ import torch
 
 from lisan_deploy.config import preset_config
 from lisan_deploy.errors import LisanError
-from training.checkpoint import load_actor
-from training.evaluate import evaluate
-from training.td3 import TD3Config
-from training.train import EVAL_SEED_OFFSET, LoopConfig, RunConfig, resume_run, start_run
+from lisan_deploy.training.checkpoint import load_actor
+from lisan_deploy.training.evaluate import evaluate
+from lisan_deploy.training.td3 import TD3Config
+from lisan_deploy.training.train import EVAL_SEED_OFFSET, LoopConfig, RunConfig, resume_run, start_run
 
 
 def pendulum_run(preset="dan", total=2000, start=300, eval_every=400, episodes=1, seed=0, hidden=(32, 32),

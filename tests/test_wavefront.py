@@ -10,7 +10,7 @@ import pytest
 
 from lisan_deploy.fixedpoint.bounds import layer_bounds
 from lisan_deploy.fixedpoint.lif import IntegerLIF, lateral_mask
-from runtime.wavefront import Wavefront, wavefront_supported
+from lisan_deploy.runtime.wavefront import Wavefront, wavefront_supported
 
 
 def make_layer(rng, name, m, n, reset, topology="none", zero_lateral=False, shift=0, state_scale=1):

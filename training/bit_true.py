@@ -128,7 +128,7 @@ def quantize(actor, fp: FixedPointConfig, norm=None) -> IntegerActor:
 
 
 def _quantize(actor, fp: FixedPointConfig, norm) -> IntegerActor:
-    from exporters.quantize import (GAUSS_TABLE_FRAC_BITS, OBS_FRAC_BITS, STIM_BITS, TANH_TABLE_FRAC_BITS,
+    from lisan_deploy.exporters.quantize import (GAUSS_TABLE_FRAC_BITS, OBS_FRAC_BITS, STIM_BITS, TANH_TABLE_FRAC_BITS,
                                     gaussian_table, observation_clip, tanh_table)
 
     cfg = actor.config
@@ -353,7 +353,7 @@ def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, 
     q = quantize_observation(ia, obs)
     a_int, enc = encoder_integers(ia, q, cfg.coding, T)
     grad = torch.is_grad_enabled()
-    from exporters.quantize import OBS_FRAC_BITS, STIM_BITS
+    from lisan_deploy.exporters.quantize import OBS_FRAC_BITS, STIM_BITS
 
     if grad:  # the float encoder at the quantized observation carries the gradient to mu and sigma
         z = (q / (1 << OBS_FRAC_BITS)).float()
@@ -391,8 +391,8 @@ def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, 
 def fixed_point_config(actor, bits: int) -> FixedPointConfig:
     """The exponents K that post-training export picks for `actor` at `bits` (the bound analysis):
     where fine-tuning starts."""
-    from exporters.float_spec import spec_from_actor
-    from exporters.quantize import quantize_actor
+    from lisan_deploy.exporters.float_spec import spec_from_actor
+    from lisan_deploy.exporters.quantize import quantize_actor
 
     _, _, layers, _ = quantize_actor(spec_from_actor(actor), bits)
     return FixedPointConfig(bits, tuple(layer.weight_shift for layer in layers))

@@ -11,7 +11,7 @@ from lisan_deploy.cli import HelpFormatter, add_version, count, examples, run_ma
 from lisan_deploy.config import CODINGS, LATERALS, PRESETS, RESETS, preset_config
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
-from training.finetune import FineTuneMethod
+from lisan_deploy.training.finetune import FineTuneMethod
 
 DEFAULT_STEPS = 1_000_000
 # Fine-tuning starts from a trained actor: small steps, no random-action phase.
@@ -53,7 +53,7 @@ TD3_HELP = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from training.td3 import TD3Config
+    from lisan_deploy.training.td3 import TD3Config
 
     p = argparse.ArgumentParser(
         prog="lisan-train",
@@ -122,8 +122,8 @@ def given_flags(argv: Sequence[str] | None) -> set[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from training.td3 import TD3Config
-    from training.train import LoopConfig, RunConfig, resume_run, start_run
+    from lisan_deploy.training.td3 import TD3Config
+    from lisan_deploy.training.train import LoopConfig, RunConfig, resume_run, start_run
 
     steps = getattr(args, "steps", None)  # None: not given on the command line
     if args.resume:
@@ -157,9 +157,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def start_fine_tune(args, argv, steps):
-    from training.finetune import FineTuneConfig, check_fine_tunable, load_source
-    from training.td3 import TD3Config
-    from training.train import LoopConfig, RunConfig, start_run
+    from lisan_deploy.training.finetune import FineTuneConfig, check_fine_tunable, load_source
+    from lisan_deploy.training.td3 import TD3Config
+    from lisan_deploy.training.train import LoopConfig, RunConfig, start_run
 
     if args.fixed_point is None or args.init is None:
         raise LisanError("fixed-point fine-tuning needs both --fixed-point BITS and --init ACTOR_OR_RUN")

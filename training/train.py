@@ -31,7 +31,7 @@ from lisan_deploy.atomic import make_folder, write_text_atomic
 from lisan_deploy.cli import SEED_LIMIT
 from lisan_deploy.config import ActorConfig, check_config
 from lisan_deploy.envs import continuous_action_space, make_env, resolve_env_id
-from lisan_deploy.errors import LisanError
+from lisan_deploy.errors import LisanError, shorten
 
 from .actor import build_actor
 from .buffer import ReplayBuffer
@@ -368,7 +368,7 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
     except LisanError:
         raise
     except (ValueError, KeyError, TypeError, AttributeError) as exc:  # bad JSON, missing or unknown fields
-        first = (str(exc).strip().splitlines() or [""])[0][:120]
+        first = shorten((str(exc).strip().splitlines() or [""])[0])
         raise LisanError(f"{run_dir / 'run.json'}: not a readable run configuration "
                          f"({type(exc).__name__}: {first})") from None
     if not state_path.exists() and (run_dir / "latest.pt").exists():
@@ -389,7 +389,7 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
         try:
             trainer.load_state_dict(state)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            raise LisanError(f"{state_path}: damaged training state ({type(exc).__name__}: {str(exc)[:100]})") from None
+            raise LisanError(f"{state_path}: damaged training state ({type(exc).__name__}: {shorten(str(exc), 100)})") from None
     if total_steps is not None:
         # The checkpoints and curve may run ahead of resume.pt (it waits for an episode end): count them too.
         reached = max([trainer.step, *(int(h["step"]) for h in trainer.history)])
