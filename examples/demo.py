@@ -84,7 +84,7 @@ def main() -> int:
 
     stage(f"lisan-run --env hopper --episodes {args.episodes} (numpy engine, MCAP log)")
     check(run_cli([str(netlist), "--env", "hopper", "--episodes", str(args.episodes), "--max-steps",
-                   str(args.max_steps), "--log", str(log_path), "--force", "--quiet"]), "lisan-run")
+                   str(args.max_steps), "--log", str(log_path), "--force"]), "lisan-run")
 
     stage("lisan-verify against the trained actor (bit-true for a fixed-point checkpoint: exact)")
     check(verify_main([str(log_path), "--against", str(ckpt), "--plot", str(out / "verify.png")]), "lisan-verify")

@@ -44,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also run the float actor on the log's seeds and compare returns")
     p.add_argument("--plot", default=None, help="write a PNG: actions over time, one step's rasters, agreement")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--quiet", action="store_true",
+                   help="no report: only FAIL lines, the plot's path and errors (the exit code is unchanged)")
     return p
 
 
@@ -266,6 +268,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     out["failures"] = failures
     if args.json:
         print(json.dumps(out, indent=2))
+    elif args.quiet:
+        for f in failures:
+            print(f"FAIL: {f}")
     else:
         print(f"{args.log}: {out['steps']} steps against {ref_path.name} (netlist {chash[:19]})")
         print(f"{'layer':<10}{'agreement':>11}{'rate int':>10}{'rate float':>11}   per timestep")

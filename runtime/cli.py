@@ -41,7 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--energy-model", "--model", dest="energy_model", default="horowitz45-int",
                    help=f"energy model: {', '.join(ENERGY_MODELS)} or a JSON file (alias: --model)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress bar (the table, the log path and warnings stay)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no table: only the log's path, warnings and errors (as --quiet in every "
+                        "lisan command)")
     return p
 
 
@@ -198,6 +199,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
         return code
+    if not args.quiet:
+        print_table(report, summaries, model, stopped, args.episodes)
+    if log_path:
+        print(f"log: {log_path}")
+    return code
+
+
+def print_table(report: dict, summaries, model: dict, stopped, requested: int) -> None:
     print(f"{'episode':>7} {'seed':>5} {'return':>10} {'length':>7} {'spikes/action':>14} {'SynOps/action':>14} "
           f"{'energy/episode':>15}")
     for s in summaries:
@@ -205,12 +214,9 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{s.synops_per_action:>14.0f} {s.energy_nj / 1000:>12.3f} uJ")
     if summaries:
         print(f"mean return {report['mean_return']:.1f} over {len(summaries)} episode(s) [{model['name']}]"
-              + (f" (interrupted: {len(summaries)} of {args.episodes})" if stopped is not None else ""))
+              + (f" (interrupted: {len(summaries)} of {requested})" if stopped is not None else ""))
     else:
         print("no episode finished")
-    if log_path:
-        print(f"log: {log_path}")
-    return code
 
 
 def entry() -> int:

@@ -20,9 +20,10 @@ def results(tmp_path_factory):
         "energy old spelling": ("lisan-energy", net, "--model", "horowitz45-int", "--json"),
         "energy new spelling": ("lisan-energy", net, "--energy-model", "horowitz45-int", "--json"),
         "energy quiet": ("lisan-energy", net, "--quiet"),
-        "run model alias": ("lisan-run", net, "--episodes", 1, "--max-steps", 5, "--no-log", "--quiet",
+        "run model alias": ("lisan-run", net, "--episodes", 1, "--max-steps", 5, "--no-log",
                             "--model", "horowitz45-int"),
-        "run": ("lisan-run", net, "--episodes", 2, "--max-steps", 60, "--no-log", "--quiet"),
+        "run": ("lisan-run", net, "--episodes", 2, "--max-steps", 60, "--no-log"),
+        "run quiet": ("lisan-run", net, "--episodes", 1, "--max-steps", 5, "--no-log", "--quiet"),
         "inspect": ("lisan-inspect", log),
         "inspect quiet": ("lisan-inspect", log, "--quiet"),
     }
@@ -48,7 +49,7 @@ def test_energy_without_a_log_is_not_called_measured(results):
 
 def test_quiet_prints_no_table(results):
     _, res = results
-    for name in ("energy quiet", "inspect quiet"):
+    for name in ("energy quiet", "inspect quiet", "run quiet"):
         assert res[name].returncode == 0 and res[name].stdout == "", (name, res[name].stdout, res[name].stderr)
     assert res["inspect"].stdout and res["energy estimate"].stdout
 
@@ -65,3 +66,15 @@ def test_energy_per_episode_is_in_uj_in_run_and_inspect(results):
         assert re.findall(r"([\d.]+) uJ", a) == re.findall(r"([\d.]+) uJ", b), (a, b)
     want = [f"{e['energy_nj'] / 1000:.3f}" for e in runs.report["episodes"]]
     assert [re.findall(r"([\d.]+) uJ", r)[0] for r in inspect_rows] == want
+
+
+def test_verify_quiet_prints_only_failures(results):
+    runs, _ = results
+    from _lisan_run_common import run
+
+    quiet = run("lisan-verify", runs.numpy, "--against", runs.ex.ckpt, "--quiet", cwd=runs.ex.dir)
+    assert quiet.returncode == 0 and quiet.stdout == "", (quiet.stdout, quiet.stderr)
+    failing = run("lisan-verify", runs.numpy, "--against", runs.ex.ckpt, "--quiet", "--min-spike-agreement", "1.0",
+                  "--max-action-error", "0", cwd=runs.ex.dir)
+    lines = failing.stdout.splitlines()
+    assert failing.returncode == 1 and lines and all(line.startswith("FAIL: ") for line in lines), failing.stdout

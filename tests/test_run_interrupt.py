@@ -26,7 +26,7 @@ def stopped(tmp_path_factory):
     threshold = 2 * CHUNK + ex.netlist.stat().st_size
     logs = {"kill": ex.dir / "killed.mcap", "int": ex.dir / "interrupted.mcap"}
     procs = {name: start("lisan-run", ex.netlist, "--env", "hopper", "--episodes", 200, "--max-steps", 1000,
-                         "--quiet", "--log", path, cwd=ex.dir) for name, path in logs.items()}
+                         "--log", path, cwd=ex.dir) for name, path in logs.items()}
     sig = {"kill": signal.SIGKILL, "int": signal.SIGINT}
     results, deadline = {}, time.monotonic() + 150
     try:
