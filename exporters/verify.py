@@ -163,7 +163,8 @@ def verify(log, reference: FloatReference, chunk: int = 512) -> dict:
 PLOT_STEPS = 400  # steps of the action trace drawn by --plot
 
 
-def plot_report(report: dict, log, path: str, reference: "FloatReference", min_agreement: float | None = None) -> None:
+def plot_report(report: dict, log, path: str, reference: "FloatReference", min_agreement: float | None = None,
+                closed_loop: dict | None = None) -> None:
     """Actions of the log against the reference's (episodes marked), one step's rasters of the first layer
     (fixed point and reference), and spike agreement per layer against a threshold line (the
     --min-spike-agreement checked, else 95 %), under one title."""
@@ -217,7 +218,12 @@ def plot_report(report: dict, log, path: str, reference: "FloatReference", min_a
     ax4.set_ylabel("spike agreement (%)")
     ax4.set_title("every spike of every timestep", fontsize=9)
     ax4.legend(fontsize=7, loc="lower right")
-    fig.suptitle(f"lisan-verify: {Path(str(log.path)).name} ({report['steps']} steps) against {against}", fontsize=10)
+    title = f"lisan-verify: {Path(str(log.path)).name} ({report['steps']} steps) against {against}"
+    if closed_loop:  # --closed-loop: the returns of both sides on the log's seeds
+        title += (f"\nclosed loop over {closed_loop['episodes']} seeds: fixed point {closed_loop['deployed_mean']:.1f}, "
+                  f"reference {closed_loop['reference_mean']:.1f} ({100 * closed_loop['ratio']:.1f} %), catastrophic "
+                  f"episodes {closed_loop['deployed_catastrophes']} vs {closed_loop['reference_catastrophes']}")
+    fig.suptitle(title, fontsize=10)
     save_figure(fig, path, dpi=110)
 
 
@@ -288,7 +294,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for f in failures:
             print(f"FAIL: {f}")
     if args.plot:
-        plot_report(report, log, args.plot, reference, args.min_spike_agreement)
+        plot_report(report, log, args.plot, reference, args.min_spike_agreement, out.get("closed_loop_statistics"))
         if not args.json:
             print(f"plot: {args.plot}")
     return 1 if failures else 0
