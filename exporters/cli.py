@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", default=None, help="directory for the outputs (default: beside the checkpoint)")
     p.add_argument("--name", default=None, help="base name of the outputs (default: the checkpoint's stem)")
     p.add_argument("--no-onnx", action="store_true", help="write the netlist only, no integer ONNX model")
+    p.add_argument("--c", dest="c_code", action="store_true",
+                   help="also write the integer actor as dependency-free C99 (<name>.intN.c and .h: const weights, "
+                        "int32 state, no heap, no float between the quantized observation and action_int)")
     p.add_argument("--calibration-episodes", type=count(0), default=2,
                    help="episodes of the float actor in its environment whose observations calibrate the "
                         "spike and energy statistics (0: use --calibration-obs)")
@@ -154,6 +157,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         onnx_path = out_dir / f"{stem}.{tag}.onnx"
         write_bytes_atomic(onnx_path, build_integer_onnx(netlist).SerializeToString())
         written.append(onnx_path)
+    if args.c_code:
+        from lisan_deploy.atomic import write_text_atomic
+        from lisan_deploy.runtime.c_codegen import generate_c
+
+        header = f"{stem}.{tag}.h"
+        if not __import__("re").fullmatch(r"[A-Za-z0-9._-]+", stem):
+            header = f"lisan_actor.{tag}.h"  # a name with other characters stays out of the #include
+        code = generate_c(netlist, doc["content_hash"], header)
+        for path, text in ((out_dir / f"{stem}.{tag}.c", code.source), (out_dir / header, code.header)):
+            write_text_atomic(path, text)
+            written.append(path)
     if not args.quiet:
         print(summary_table(netlist, doc["content_hash"]))
     for path in written:

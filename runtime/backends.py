@@ -1,8 +1,10 @@
-"""The two deployable forms behind one interface: `run(obs) -> EngineResult` (spikes included).
+"""The deployable forms behind one interface: `run(obs) -> EngineResult` (spikes included).
 
 - `numpy`: runtime/engine.py.
 - `onnx`: the integer ONNX model written by `lisan-export` beside the netlist, run by onnxruntime on
   the CPU; its metadata must name the netlist's content hash.
+- `c`: C99 generated from the netlist (c_codegen.py), compiled by the system compiler, run by ctypes
+  (c_backend.py).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from lisan_deploy.netlist import Netlist
 
 from .engine import Engine, EngineResult
 
-BACKENDS = ("numpy", "onnx")
+BACKENDS = ("numpy", "onnx", "c")
 
 
 class OnnxBackend:
@@ -54,4 +56,8 @@ def make_backend(name: str, netlist: Netlist, content_hash: str, netlist_path: s
     if name == "onnx":
         default = Path(str(netlist_path).replace(".netlist.json", ".onnx"))
         return OnnxBackend(netlist, content_hash, onnx_path or default)
+    if name == "c":
+        from .c_backend import CBackend
+
+        return CBackend(netlist, content_hash)
     raise LisanError(f"unknown backend {name!r}: choose one of {', '.join(BACKENDS)}")

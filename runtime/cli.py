@@ -12,6 +12,8 @@ from lisan_deploy.cli import HelpFormatter, add_version, count, examples, run_ma
 from lisan_deploy.energy import ENERGY_MODELS
 from lisan_deploy.errors import LisanError
 
+from .backends import BACKENDS
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -31,8 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=seed, default=0, help="seed of the first episode (then seed+1, ...)")
     p.add_argument("--max-steps", type=count(1), default=1000,
                    help="step cap per episode (an environment's own limit, Hopper-v5's 1000, caps it further)")
-    p.add_argument("--backend", choices=["numpy", "onnx"], default="numpy",
-                   help="numpy: runtime engine; onnx: the integer ONNX model through onnxruntime")
+    p.add_argument("--backend", choices=list(BACKENDS), default="numpy",
+                   help="numpy: runtime engine; onnx: the integer ONNX model through onnxruntime; c: C99 generated "
+                        "from the netlist, compiled by the system C compiler (cached by content hash), run by ctypes")
     p.add_argument("--onnx", default=None, help="integer ONNX model for --backend onnx (default: beside the netlist)")
     p.add_argument("--log", default=None, help="MCAP log path (default: <out-dir>/run-s<seed>-<backend>.mcap)")
     p.add_argument("--out-dir", default=None, help="output folder for the default log (default: runs/<netlist stem>)")

@@ -1,0 +1,118 @@
+"""`lisan-run --backend c`: the generated C (c_codegen.py) compiled into a shared library and run by ctypes.
+
+The library is cached under $LISAN_C_CACHE (default ~/.cache/lisan-deploy/c), one folder per netlist
+content hash and compiler (its path and `--version` line), so a netlist compiles once per compiler.
+A build runs in a fresh temporary folder of its own and is renamed into place when complete: two
+builders never wait on each other (the second rename replaces an identical file), and a killed build
+leaves only its temporary folder, which nothing waits on.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from lisan_deploy.errors import LisanError
+from lisan_deploy.netlist import Netlist
+
+from .c_codegen import HEADER_NAME, generate_c
+from .engine import Engine, EngineResult
+
+CFLAGS = ("-std=c99", "-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-pedantic", "-Werror")
+
+
+def find_compiler() -> str:
+    """$CC, else cc, gcc or clang on the PATH; a one-line error where none is found."""
+    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    raise LisanError("--backend c needs a C compiler: none found (set CC, or install gcc or clang)")
+
+
+def compiler_identity(cc: str) -> str:
+    try:
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise LisanError(f"C compiler {cc} does not run ({exc})") from None
+    return f"{cc} {(out.splitlines() or ['?'])[0]}"
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("LISAN_C_CACHE", Path.home() / ".cache" / "lisan-deploy" / "c"))
+
+
+def compile_c(code, cc: str, out: Path, extra: tuple[str, ...] = ("-shared", "-fPIC")) -> None:
+    """Compile generated code into `out` (atomically); a compiler error is one line with its first error."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="build-", dir=out.parent))
+    try:
+        (work / "lisan_actor.c").write_text(code.source)
+        (work / HEADER_NAME).write_text(code.header)
+        target = work / out.name
+        res = subprocess.run([cc, *CFLAGS, *extra, "-o", str(target), str(work / "lisan_actor.c")],
+                             capture_output=True, text=True, timeout=600)
+        if res.returncode != 0:
+            lines = [line for line in res.stderr.splitlines() if "error" in line] or res.stderr.splitlines() or ["?"]
+            raise LisanError(f"the C compiler failed: {lines[0].strip()[:200]}")
+        os.replace(target, out)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def shared_library(netlist: Netlist, content_hash: str, cc: str | None = None) -> Path:
+    """The compiled library of `netlist`, built once per content hash and compiler."""
+    cc = cc or find_compiler()
+    code = generate_c(netlist, content_hash)
+    key = hashlib.sha256((compiler_identity(cc) + "\n" + " ".join(CFLAGS) + "\n" + code.source).encode()).hexdigest()
+    lib = cache_root() / f"{code.content_hash[:16]}-{key[:16]}" / "liblisan_actor.so"
+    if not lib.is_file():
+        compile_c(code, cc, lib)
+    return lib
+
+
+class CBackend:
+    """The compiled netlist at batch size one per call; `run` loops over a batch and returns what the
+    numpy engine returns (every integer), so logging and verification are the same."""
+
+    def __init__(self, netlist: Netlist, content_hash: str, cc: str | None = None):
+        self.netlist = netlist
+        self.engine = Engine(netlist)  # input checks only
+        self.lib = ctypes.CDLL(str(shared_library(netlist, content_hash, cc)))
+        i32, u8, f32 = (np.ctypeslib.ndpointer(t, flags="C_CONTIGUOUS") for t in (np.int32, np.uint8, np.float32))
+        self.lib.lisan_infer.argtypes = [f32, i32, i32, u8, i32, i32, i32, f32]
+        self.lib.lisan_infer.restype = ctypes.c_int
+        n = netlist
+        self.T, self.sizes = n.timesteps, [layer.size for layer in n.layers]
+        self.m0, self.act, self.counts = n.encoder.size, n.act_dim, n.decoder.weights.size
+        chash = ctypes.string_at(ctypes.addressof(ctypes.c_char.in_dll(self.lib, "lisan_netlist_sha256")), 64)
+        if chash.decode() != content_hash.split(":")[-1]:
+            raise LisanError("the compiled library was not generated from this netlist (content hash differs)")
+
+    def run(self, obs) -> EngineResult:
+        obs = self.engine.check_observation(obs)
+        B, T = obs.shape[0], self.T
+        q = np.empty((B, self.netlist.obs_dim), np.int32)
+        enc = np.empty((B, T, self.m0), np.int32)
+        spikes = np.empty((B, T * sum(self.sizes)), np.uint8)
+        counts = np.empty((B, self.counts), np.int32)
+        pre = np.empty((B, self.act), np.int32)
+        y = np.empty((B, self.act), np.int32)
+        action = np.empty((B, self.act), np.float32)
+        infer = self.lib.lisan_infer
+        for b in range(B):
+            infer(obs[b], q[b], enc[b], spikes[b], counts[b], pre[b], y[b], action[b])
+        layers, start = [], 0
+        for N in self.sizes:
+            layers.append(spikes[:, start:start + T * N].reshape(B, T, N).transpose(1, 0, 2).astype(np.float32))
+            start += T * N
+        return EngineResult(action, y, q, pre, counts, enc.transpose(1, 0, 2), layers)
+
+    def act(self, obs) -> np.ndarray:
+        return self.run(obs).action[0]
