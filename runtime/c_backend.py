@@ -26,6 +26,21 @@ from .c_codegen import HEADER_NAME, generate_c
 from .engine import Engine, EngineResult
 
 CFLAGS = ("-std=c99", "-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-pedantic", "-Werror")
+# The host library is built for the CPU it runs on (vector widths); the cache key names that CPU.
+HOST_FLAGS = ("-march=native",)
+
+
+def cpu_identity() -> str:
+    import platform
+
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("model name", "flags")):
+                model += line
+    except OSError:
+        pass
+    return f"{platform.machine()} {hashlib.sha256(model.encode()).hexdigest()[:16]}"
 
 
 def find_compiler() -> str:
@@ -48,7 +63,7 @@ def cache_root() -> Path:
     return Path(os.environ.get("LISAN_C_CACHE", Path.home() / ".cache" / "lisan-deploy" / "c"))
 
 
-def compile_c(code, cc: str, out: Path, extra: tuple[str, ...] = ("-shared", "-fPIC")) -> None:
+def compile_c(code, cc: str, out: Path, extra: tuple[str, ...] = ("-shared", "-fPIC", *HOST_FLAGS)) -> None:
     """Compile generated code into `out` (atomically); a compiler error is one line with its first error."""
     out.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="build-", dir=out.parent))
@@ -70,7 +85,8 @@ def shared_library(netlist: Netlist, content_hash: str, cc: str | None = None) -
     """The compiled library of `netlist`, built once per content hash and compiler."""
     cc = cc or find_compiler()
     code = generate_c(netlist, content_hash)
-    key = hashlib.sha256((compiler_identity(cc) + "\n" + " ".join(CFLAGS) + "\n" + code.source).encode()).hexdigest()
+    key = hashlib.sha256("\n".join([compiler_identity(cc), cpu_identity(), " ".join(CFLAGS + HOST_FLAGS),
+                                     code.source]).encode()).hexdigest()
     lib = cache_root() / f"{code.content_hash[:16]}-{key[:16]}" / "liblisan_actor.so"
     if not lib.is_file():
         compile_c(code, cc, lib)

@@ -162,8 +162,17 @@ int lisan_infer(const float *obs, int32_t *obs_int, int32_t *encoder, uint8_t *s
 
     # state: one row per layer, plus the encoder's integrators
     parts.append(f"static int32_t enc_u[{m0}];\nstatic int32_t enc_x[{m0}];\n")
+    # Accumulators of spike inputs are int16 where every row's sum of |W| fits (the bound analysis'
+    # accumulator maximum for 0/1 inputs): twice the lanes per vector instruction, the same integers.
+    acc_type = []
+    for i, layer in enumerate(n.layers):
+        spikes_in = not (graded and i == 0)
+        row = int(np.abs(layer.weights.astype(np.int64)).sum(1).max())
+        lat_row = int(np.abs(layer.lateral_weights.astype(np.int64)).sum(1).max()) if layer.lateral_weights is not None else 0
+        acc_type.append(("int16_t" if spikes_in and row <= 32767 else "int32_t",
+                         "int16_t" if lat_row <= 32767 else "int32_t"))
     for i, N in enumerate(sizes):
-        parts.append(f"static int32_t l{i}_c[{N}], l{i}_v[{N}], l{i}_acc[{N}];\n"
+        parts.append(f"static int32_t l{i}_c[{N}], l{i}_v[{N}];\nstatic {acc_type[i][0]} l{i}_acc[{N}];\n"
                      f"static uint8_t l{i}_o[{N}], l{i}_prev[{N}];\n")
     parts.append(f"static int32_t cnt[{act_dim * pop_out}];\n\n")
     reset_lines = [f"    for (i = 0; i < {m0}; ++i) enc_u[i] = 0;"]
@@ -190,7 +199,7 @@ int lisan_infer(const float *obs, int32_t *obs_int, int32_t *encoder, uint8_t *s
                          f"for (k = 0; k < {N}; ++k) l{i}_acc[k] += w[k]; }}")
         lateral = layer.lateral_weights is not None
         if lateral:
-            lines.append(f"    static int32_t lat[{N}];")
+            lines.append(f"    static {acc_type[i][1]} lat[{N}];")
             lines.append(f"    for (k = 0; k < {N}; ++k) lat[k] = 0;")
             lines.append(f"    if (t > 0) for (m = 0; m < {N}; ++m) if (l{i}_prev[m]) {{ "
                          f"const int8_t *w = L{i}_WNT + (size_t)m * {N}; for (k = 0; k < {N}; ++k) lat[k] += w[k]; }}")
