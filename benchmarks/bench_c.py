@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a 
 from lisan_deploy.cli import count  # noqa: E402
 from lisan_deploy.rollout import rollout_observations  # noqa: E402
 from lisan_deploy.runtime import Engine  # noqa: E402
-from lisan_deploy.runtime.c_backend import CFLAGS, CBackend, find_compiler  # noqa: E402
+from lisan_deploy.runtime.c_backend import CFLAGS, HOST_FLAGS, CBackend, find_compiler  # noqa: E402
 from lisan_deploy.runtime.c_codegen import generate_c  # noqa: E402
 from lisan_deploy.exporters import build_netlist, spec_from_actor  # noqa: E402
 from lisan_deploy.training import load_actor  # noqa: E402
@@ -77,7 +77,7 @@ def c_alone_ns(netlist, chash, obs: np.ndarray, repeats: int) -> list[float]:
         (d / "lisan_actor.h").write_text(code.header)
         (d / "main.c").write_text(HARNESS)
         obs.astype(np.float32).tofile(d / "obs.bin")
-        subprocess.run([find_compiler(), *[f for f in CFLAGS if f not in ("-pedantic", "-Werror")], "-o", str(d / "bench"),
+        subprocess.run([find_compiler(), *[f for f in CFLAGS if f not in ("-pedantic", "-Werror")], *HOST_FLAGS, "-o", str(d / "bench"),
                         str(d / "main.c"), str(d / "lisan_actor.c")], check=True)
         out = subprocess.run([str(d / "bench"), str(d / "obs.bin"), str(len(obs)), str(repeats)],
                              capture_output=True, text=True, check=True).stdout
