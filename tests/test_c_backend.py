@@ -143,3 +143,25 @@ def test_no_compiler_is_one_line(tmp_path_factory, tmp_path):
                           "--no-log", "--max-steps", "5"], capture_output=True, text=True, cwd=tmp_path,
                          env={"PATH": str(empty), "HOME": str(tmp_path), "CC": ""})
     assert_one_line_error(res, "lisan-run", "needs a C compiler")
+
+
+def test_no_code_for_a_netlist_whose_bounds_do_not_prove_int32(tmp_path):
+    import dataclasses
+
+    net = build_netlist(spec_from_actor(make_actor("popsan")), 8, {"preset": "popsan", "env_id": "Hopper-v5"})
+    bad = dataclasses.replace(net, bounds=dict(net.bounds, ok=False))
+    with pytest.raises(LisanError, match="bound analysis"):
+        generate_c(bad, net.to_dict()["content_hash"])
+
+
+def test_lisan_export_c_writes_a_source_that_includes_its_header(tmp_path_factory, tmp_path):
+    ex = exported(tmp_path_factory)
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(ex.ckpt), "--int8", "--c", "--no-onnx",
+                          "--out-dir", str(tmp_path), "--quiet", "--calibration-episodes", "1", "--max-steps", "20"],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    src, hdr = tmp_path / "hopper.int8.c", tmp_path / "hopper.int8.h"
+    assert '#include "hopper.int8.h"' in src.read_text() and "LISAN_NETLIST_SHA256" in hdr.read_text()
+    cc = shutil.which("cc") or shutil.which("gcc")
+    ok = subprocess.run([cc, *CFLAGS, "-c", "-o", str(tmp_path / "a.o"), str(src)], capture_output=True, text=True)
+    assert ok.returncode == 0 and ok.stderr == "", ok.stderr
