@@ -208,8 +208,8 @@ int lisan_infer(const float *obs, int32_t *obs_int, int32_t *encoder, uint8_t *s
         if s:
             ff = f"({ff}) / {1 << s}"
         lines.append(f"        int32_t ff = {ff} + L{i}_B[k];")
-        lines.append(f"        int32_t c, v;")
-        lines.append(f"        if (t == 0) {{ c = sat(ff); v = c; }} else {{")
+        lines.append("        int32_t c, v;")
+        lines.append("        if (t == 0) { c = sat(ff); v = c; } else {")
         lines.append(f"            int32_t r = l{i}_v[k] * {db} / {DECAY_ONE};")
         lines.append(f"            c = sat(l{i}_c[k] * {da} / {DECAY_ONE} + ff);")
         if layer.reset.zeroes_voltage:
@@ -256,7 +256,7 @@ int lisan_infer(const float *obs, int32_t *obs_int, int32_t *encoder, uint8_t *s
         f"    for (t = 0; t < {T}; ++t) {{",
     ]
     if graded:
-        body.append(f"        const int32_t *e = enc_x;")
+        body.append("        const int32_t *e = enc_x;")
     else:
         body += [f"        static int32_t e[{m0}];",
                  f"        for (i = 0; i < {m0}; ++i) {{ enc_u[i] += enc_x[i]; e[i] = enc_u[i] > {theta}; "

@@ -15,12 +15,10 @@ import pytest
 import torch
 
 from _lisan_run_common import assert_one_line_error
-from lisan_deploy.rollout import rollout_observations
 from test_train import assert_same_weights, pendulum_run, weights
 from lisan_deploy.training.checkpoint import checkpoint_fixed_point, load_actor, load_torch_file
 from lisan_deploy.training.cli import main as train_main
-from lisan_deploy.training.evaluate import torch_policy
-from lisan_deploy.training.finetune import integer_engine, load_source
+from lisan_deploy.training.finetune import load_source
 from lisan_deploy.training.train import resume_run, start_run
 
 
