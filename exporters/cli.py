@@ -51,6 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", default=None, help="directory for the outputs (default: beside the checkpoint)")
     p.add_argument("--name", default=None, help="base name of the outputs (default: the checkpoint's stem)")
     p.add_argument("--no-onnx", action="store_true", help="write the netlist only, no integer ONNX model")
+    p.add_argument("--nir", action="store_true",
+                   help="also write the float actor's spiking layers as a NIR graph (<name>.nir; encoder and decoder "
+                        "in its metadata; runs in Norse and snnTorch: exporters/nir_policy.py). Actors without lateral "
+                        "weights (popsan, popsan-sr, popsan-ref)")
     p.add_argument("--c", dest="c_code", action="store_true",
                    help="also write the integer actor as dependency-free C99 (<name>.intN.c and .h: const weights, "
                         "int32 state, no heap, no float between the quantized observation and action_int)")
@@ -107,12 +111,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise LisanError(f"--name {stem!r}: give a plain file name, without folders (the folder is --out-dir)")
     written = []
 
+    if args.nir:
+        from .nir_export import write_nir
+
+        if fixed is not None:
+            raise LisanError(f"{ckpt_path} is a fixed-point checkpoint (an integer actor): NIR carries float actors; "
+                             "export its float source with --nir")
+        nir_path = out_dir / f"{stem}.nir"
+        write_nir(actor, nir_path)
+        written.append(nir_path)
     if bits is None:
         from .onnx_float import build_float_onnx
 
         path = out_dir / f"{stem}.float.onnx"
         write_bytes_atomic(path, build_float_onnx(spec).SerializeToString())
-        print(path)
+        for p in (*written, path):
+            print(p)
         return 0
 
     provenance = {"preset": spec.config.preset, "env_id": ckpt["env_id"], "checkpoint_sha256": file_sha256(ckpt_path),

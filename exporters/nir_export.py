@@ -1,0 +1,90 @@
+"""The float actor's spiking layers as a NIR graph (neuromorphs/NIR), for simulators we did not write.
+
+NIR neurons are continuous-time; this toolkit's are discrete (LISAN eq. 3-5). With a fixed dt the
+mapping below reproduces the discrete CUBA neuron exactly under the forward-Euler clients (Norse,
+snnTorch, which fixes dt = 1e-4), as measured in ../shared/REFERENCE.md:
+
+    per spiking layer:  Affine(W, b) -> CubaLIF(tau_syn = dt / (1 - a),  w_in = 1 / (1 - a),
+                                                tau_mem = dt / (1 - beta), r = 1 / (1 - beta),
+                                                v_leak = 0, v_reset = 0, v_threshold = Vth)
+
+so that I(t) = a I(t-1) + W x(t) + b and V(t) = beta V(t-1) + I(t) step by step. NIR defines only a
+hard reset; a soft-reset actor records `reset: soft` in the metadata and runs in Norse with its
+subtractive reset. The encoder (Gaussian receptive fields and the deterministic integrate-and-fire
+coding) and the decoder (spike counts, grouped weights, tanh, action limit) are not NIR primitives:
+they travel in the graph's metadata, and `nir_policy.NirPolicy` puts the policy back together.
+
+First slice of issue 14: actors without lateral weights (popsan, popsan-sr, popsan-ref). A lateral
+term enters LISAN's voltage, while a NIR recurrent edge into a CubaLIF enters its current, so lisan
+and popsan-li actors are refused until a layout is settled.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lisan_deploy import __version__
+from lisan_deploy.errors import LisanError
+
+DT = 1e-4  # snnTorch's fixed import step; Norse takes it as an argument
+LAYOUT = "affine-cubalif/v1"
+
+
+def _require_nir():
+    try:
+        import nir
+    except ImportError:
+        raise LisanError("--nir needs the nir package: pip install 'lisan-deploy[nir]'") from None
+    return nir
+
+
+def nir_graph(actor, dt: float = DT):
+    """A NIRGraph of `actor` (a training.actor.SpikingActor without lateral weights), metadata included."""
+    nir = _require_nir()
+    cfg = actor.config
+    if cfg.architecture != "spiking":
+        raise LisanError(f"a {cfg.preset} actor has no spiking layers to export to NIR")
+    if cfg.lateral != "none":
+        raise LisanError(f"{cfg.preset}: lateral weights enter the voltage, a NIR recurrent edge the current; "
+                         "this version exports actors without lateral weights (popsan, popsan-sr, popsan-ref)")
+    if cfg.coding != "pop-det":
+        raise LisanError(f"coding {cfg.coding!r}: the NIR export carries the deterministic encoder (pop-det) only")
+    if not (cfg.current_decay < 1 and cfg.voltage_decay < 1):
+        raise LisanError("decays of 1 have no continuous-time time constant")
+    f32 = lambda t: np.asarray(t.detach().cpu().numpy(), np.float32)  # noqa: E731
+    nodes = {"input": nir.Input(input_type=np.array([cfg.in_pop_dim]))}
+    edges, prev = [], "input"
+    a, beta = cfg.current_decay, cfg.voltage_decay
+    for i, layer in enumerate(actor.layers):
+        n = layer.ff.weight.shape[0]
+        full = lambda v: np.full(n, v, np.float32)  # noqa: E731
+        nodes[f"affine{i}"] = nir.Affine(weight=f32(layer.ff.weight), bias=f32(layer.ff.bias))
+        nodes[f"lif{i}"] = nir.CubaLIF(tau_syn=full(dt / (1 - a)), tau_mem=full(dt / (1 - beta)), r=full(1 / (1 - beta)),
+                                       v_leak=full(0.0), v_threshold=full(cfg.threshold), v_reset=full(0.0),
+                                       w_in=full(1 / (1 - a)))
+        edges += [(prev, f"affine{i}"), (f"affine{i}", f"lif{i}")]
+        prev = f"lif{i}"
+    nodes["output"] = nir.Output(output_type=np.array([cfg.out_pop_dim]))
+    edges.append((prev, "output"))
+    norm = actor.obs_norm
+    metadata = {
+        "producer": f"lisan-deploy {__version__}", "layout": LAYOUT, "dt": dt, "timesteps": cfg.timesteps,
+        "reset": cfg.reset.value, "preset": cfg.preset, "config": repr(cfg.to_dict()),
+        "obs_norm": bool(cfg.obs_norm), "obs_mean": norm.mean.numpy(), "obs_var": norm.var.numpy(),
+        "obs_clip": cfg.obs_clip,
+        "encoder_mean": f32(actor.encoder.mean)[0], "encoder_std": f32(actor.encoder.std)[0],
+        "encoder_threshold": cfg.encoder_threshold,
+        "decoder_weight": f32(actor.decoder.weight), "decoder_bias": f32(actor.decoder.bias),
+        "act_limit": cfg.act_limit,
+    }
+    return nir.NIRGraph(nodes=nodes, edges=edges, metadata=metadata)
+
+
+def write_nir(actor, path) -> None:
+    """The graph as a NIR (HDF5) file, written to a temporary file renamed into place."""
+    nir = _require_nir()
+    from lisan_deploy.atomic import atomic_path
+
+    graph = nir_graph(actor)
+    with atomic_path(path) as tmp:
+        nir.write(str(tmp), graph)

@@ -1,0 +1,97 @@
+"""NIR export verified in two simulators we did not write (Norse, snnTorch).
+
+For actors without lateral weights (popsan, popsan-sr, popsan-ref, stronger weights, T = 8, and the
+shipped Hopper popsan actor), the graph written by `lisan-export --nir` and read back runs in Norse
+(and, for hard reset, snnTorch): every spike of every spiking layer equals the float actor's own trace,
+and the decoded actions of exporters.nir_policy.NirPolicy are bit-identical, on 2,000 observations.
+"""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from _lisan_run_common import assert_one_line_error
+from lisan_deploy.training import load_actor
+from test_onnx_export import make_actor
+
+nir = pytest.importorskip("nir")
+pytest.importorskip("norse")
+pytest.importorskip("snntorch")
+
+from lisan_deploy.exporters.nir_export import nir_graph, write_nir  # noqa: E402
+from lisan_deploy.exporters.nir_policy import NirPolicy  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # nirtorch's own, inside both clients
+
+
+def observations():
+    rng = np.random.default_rng(0)
+    return np.concatenate([rng.normal(0, 1, (1000, 11)), rng.normal(0.5, 3, (1000, 11))]).astype(np.float32)
+
+
+def prefix(graph, k: int):
+    """The graph cut after spiking layer k (its spikes become the output), metadata kept."""
+    keep = ["input"] + [f"{kind}{i}" for i in range(k + 1) for kind in ("affine", "lif")]
+    nodes = {name: graph.nodes[name] for name in keep}
+    n = graph.nodes[f"affine{k}"].weight.shape[0]
+    nodes["output"] = nir.Output(output_type=np.array([n]))
+    edges = [e for e in graph.edges if e[0] in keep and e[1] in keep] + [(f"lif{k}", "output")]
+    return nir.NIRGraph(nodes=nodes, edges=edges, metadata=graph.metadata)
+
+
+ACTORS = {"popsan": lambda: make_actor("popsan"), "popsan-sr": lambda: make_actor("popsan-sr"),
+          "popsan-ref": lambda: make_actor("popsan-ref"), "popsan-hot": lambda: make_actor("popsan", hot=True),
+          "popsan-T8": lambda: make_actor("popsan-sr", timesteps=8, hot=True),
+          "shipped-popsan": lambda: load_actor(ROOT / "examples/hopper-popsan/actor.pt")[0]}
+
+
+@pytest.mark.parametrize("name", list(ACTORS))
+def test_every_spike_and_action_equal_in_norse_and_snntorch(tmp_path, name):
+    actor = ACTORS[name]()
+    path = tmp_path / "actor.nir"
+    write_nir(actor, path)
+    graph = nir.read(str(path))
+    assert graph.metadata["reset"] == actor.config.reset.value and graph.metadata["timesteps"] == actor.config.timesteps
+    obs = observations()
+    with torch.no_grad():
+        trace = actor.trace(torch.as_tensor(obs))
+        want = actor(torch.as_tensor(obs)).numpy()
+    sims = ["norse"] + ([] if actor.config.reset.subtracts_threshold else ["snntorch"])
+    for sim in sims:
+        policy = NirPolicy(graph, sim)
+        assert torch.equal(policy.encode(torch.as_tensor(obs)), trace["encoder"])
+        for k, layer_spikes in enumerate(trace["spikes"]):
+            got = NirPolicy(prefix(graph, k), sim).run_graph(trace["encoder"])
+            assert torch.equal(got, layer_spikes), (sim, k, float((got == layer_spikes).float().mean()))
+        action, _ = policy(obs)
+        assert np.array_equal(action, want), (sim, float(np.abs(action - want).max()))
+    assert 0 < trace["spikes"][0].mean() < 1
+
+
+def test_what_nir_cannot_carry_is_refused_in_one_line(tmp_path):
+    from lisan_deploy.errors import LisanError
+
+    with pytest.raises(LisanError, match="lateral"):
+        nir_graph(make_actor("lisan"))
+    with pytest.raises(LisanError, match="pop-det"):
+        nir_graph(make_actor("popsan", coding="pop"))
+    with pytest.raises(LisanError, match="subtractive"):
+        NirPolicy(nir_graph(make_actor("popsan-sr")), "snntorch")
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(ROOT / "examples/hopper-lisan/actor.pt"),
+                          "--nir", "--out-dir", str(tmp_path)], capture_output=True, text=True)
+    assert_one_line_error(res, "lisan-export", "lateral")
+    assert not list(tmp_path.iterdir())
+
+
+def test_lisan_export_nir_writes_the_graph(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(ROOT / "examples/hopper-popsan/actor.pt"),
+                          "--nir", "--out-dir", str(tmp_path)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert str(tmp_path / "actor.nir") in res.stdout and (tmp_path / "actor.float.onnx").is_file()
+    meta = nir.read(str(tmp_path / "actor.nir")).metadata
+    assert meta["layout"] == "affine-cubalif/v1" and meta["dt"] == 1e-4 and "lisan-deploy" in meta["producer"]
