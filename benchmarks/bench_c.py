@@ -23,7 +23,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,7 @@ from lisan_deploy.runtime.c_codegen import generate_c  # noqa: E402
 from lisan_deploy.exporters import build_netlist, spec_from_actor  # noqa: E402
 from lisan_deploy.training import load_actor  # noqa: E402
 from lisan_deploy.training.evaluate import torch_policy  # noqa: E402
+from bench_engine import time_per_call  # noqa: E402  (median over repeats of the mean time per call)
 from report import add_json_flag, print_report  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,18 +99,6 @@ def fast_c_call(backend: CBackend):
     return act
 
 
-def time_per_call(fn, inputs, repeats: int) -> list[float]:
-    for x in inputs[:20]:
-        fn(x)
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for x in inputs:
-            fn(x)
-        runs.append((time.perf_counter() - t0) / len(inputs))
-    return runs
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--repeats", type=count(1), default=7, help="repeats (median reported)")
@@ -137,12 +125,10 @@ def main(argv=None) -> int:
 
         res = engine.run(obs)
         synops = sum(float(v["synops"].mean()) for v in count_per_sample(net, res.encoder, res.spikes).values())
-        t_torch = time_per_call(torch_policy(actor), obs, args.repeats)
-        t_numpy = time_per_call(engine.act, obs32, args.repeats)
-        t_ctypes = time_per_call(c_call, obs32, args.repeats)
-        t_alone = [ns * 1e-9 for ns in c_alone_ns(net, chash, obs, args.repeats)]
-        med = {k: statistics.median(v) for k, v in
-               {"torch": t_torch, "numpy": t_numpy, "c_ctypes": t_ctypes, "c_alone": t_alone}.items()}
+        med = {"torch": time_per_call(torch_policy(actor), obs, args.repeats),
+               "numpy": time_per_call(engine.act, obs32, args.repeats),
+               "c_ctypes": time_per_call(c_call, obs32, args.repeats),
+               "c_alone": statistics.median(ns * 1e-9 for ns in c_alone_ns(net, chash, obs, args.repeats))}
         rows.append({"preset": preset, "us_per_action": {k: 1e6 * v for k, v in med.items()},
                      "c_alone_vs_torch": med["torch"] / med["c_alone"], "c_ctypes_vs_torch": med["torch"] / med["c_ctypes"],
                      "synops_per_action": synops})
