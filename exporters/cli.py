@@ -53,8 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-onnx", action="store_true", help="write the netlist only, no integer ONNX model")
     p.add_argument("--nir", action="store_true",
                    help="also write the float actor's spiking layers as a NIR graph (<name>.nir; encoder and decoder "
-                        "in its metadata; runs in Norse and snnTorch: exporters/nir_policy.py). Actors without lateral "
-                        "weights (popsan, popsan-sr, popsan-ref)")
+                        "in its metadata; runs in Norse, and in snnTorch without lateral weights or soft reset: "
+                        "exporters/nir_policy.py, docs/nir.md)")
     p.add_argument("--c", dest="c_code", action="store_true",
                    help="also write the integer actor as dependency-free C99 (<name>.intN.c and .h: const weights, "
                         "int32 state, no heap, no float between the quantized observation and action_int)")

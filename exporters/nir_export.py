@@ -14,9 +14,18 @@ subtractive reset. The encoder (Gaussian receptive fields and the deterministic 
 coding) and the decoder (spike counts, grouped weights, tanh, action limit) are not NIR primitives:
 they travel in the graph's metadata, and `nir_policy.NirPolicy` puts the policy back together.
 
-First slice of issue 14: actors without lateral weights (popsan, popsan-sr, popsan-ref). A lateral
-term enters LISAN's voltage, while a NIR recurrent edge into a CubaLIF enters its current, so lisan
-and popsan-li actors are refused until a layout is settled.
+Actors with lateral weights (lisan, popsan-li) use a second layout, because LISAN's lateral term
+enters the voltage while a NIR edge into a CubaLIF enters its synaptic current. The current is made
+explicit and the CubaLIF passes its input straight through (tau_syn = dt, w_in = 1):
+
+    aff_k = Affine(W, b);  cur_k = Linear(I) fed by aff_k and by cdec_k = Linear(a I) of cur_k;
+    lat_k = Linear(W_N) of lif_k;  lif_k = CubaLIF(tau_syn = dt, w_in = 1, tau_mem, r as above) fed by
+    cur_k and lat_k
+
+so that cur_k(t) = a cur_k(t-1) + W x(t) + b and lif_k's input is I(t) + W_N O(t-1). The two edges
+back into cur_k and lif_k must carry the previous step's value: Norse's executor does so (measured
+exact, tests/test_nir.py); NIR itself does not define the delay of a cycle's back edge, so this layout
+(`explicit-current/v1`) is verified in Norse only.
 """
 
 from __future__ import annotations
@@ -28,6 +37,8 @@ from lisan_deploy.errors import LisanError
 
 DT = 1e-4  # snnTorch's fixed import step; Norse takes it as an argument
 LAYOUT = "affine-cubalif/v1"
+LATERAL_LAYOUT = "explicit-current/v1"
+LAYOUTS = (LAYOUT, LATERAL_LAYOUT)
 
 
 def _require_nir():
@@ -39,14 +50,12 @@ def _require_nir():
 
 
 def nir_graph(actor, dt: float = DT):
-    """A NIRGraph of `actor` (a training.actor.SpikingActor without lateral weights), metadata included."""
+    """A NIRGraph of `actor` (a training.actor.SpikingActor), metadata included."""
     nir = _require_nir()
     cfg = actor.config
     if cfg.architecture != "spiking":
         raise LisanError(f"a {cfg.preset} actor has no spiking layers to export to NIR")
-    if cfg.lateral != "none":
-        raise LisanError(f"{cfg.preset}: lateral weights enter the voltage, a NIR recurrent edge the current; "
-                         "this version exports actors without lateral weights (popsan, popsan-sr, popsan-ref)")
+    lateral = cfg.lateral != "none"
     if cfg.coding != "pop-det":
         raise LisanError(f"coding {cfg.coding!r}: the NIR export carries the deterministic encoder (pop-det) only")
     if not (cfg.current_decay < 1 and cfg.voltage_decay < 1):
@@ -59,16 +68,25 @@ def nir_graph(actor, dt: float = DT):
         n = layer.ff.weight.shape[0]
         full = lambda v: np.full(n, v, np.float32)  # noqa: E731
         nodes[f"affine{i}"] = nir.Affine(weight=f32(layer.ff.weight), bias=f32(layer.ff.bias))
-        nodes[f"lif{i}"] = nir.CubaLIF(tau_syn=full(dt / (1 - a)), tau_mem=full(dt / (1 - beta)), r=full(1 / (1 - beta)),
-                                       v_leak=full(0.0), v_threshold=full(cfg.threshold), v_reset=full(0.0),
-                                       w_in=full(1 / (1 - a)))
-        edges += [(prev, f"affine{i}"), (f"affine{i}", f"lif{i}")]
+        membrane = dict(tau_mem=full(dt / (1 - beta)), r=full(1 / (1 - beta)), v_leak=full(0.0),
+                        v_threshold=full(cfg.threshold), v_reset=full(0.0))
+        if not lateral:
+            nodes[f"lif{i}"] = nir.CubaLIF(tau_syn=full(dt / (1 - a)), w_in=full(1 / (1 - a)), **membrane)
+            edges += [(prev, f"affine{i}"), (f"affine{i}", f"lif{i}")]
+        else:
+            eye = np.eye(n, dtype=np.float32)
+            nodes[f"cur{i}"] = nir.Linear(weight=eye)
+            nodes[f"cdec{i}"] = nir.Linear(weight=(a * eye).astype(np.float32))
+            nodes[f"lat{i}"] = nir.Linear(weight=f32(layer.effective_lateral()))
+            nodes[f"lif{i}"] = nir.CubaLIF(tau_syn=full(dt), w_in=full(1.0), **membrane)
+            edges += [(prev, f"affine{i}"), (f"affine{i}", f"cur{i}"), (f"cdec{i}", f"cur{i}"), (f"cur{i}", f"cdec{i}"),
+                      (f"cur{i}", f"lif{i}"), (f"lat{i}", f"lif{i}"), (f"lif{i}", f"lat{i}")]
         prev = f"lif{i}"
     nodes["output"] = nir.Output(output_type=np.array([cfg.out_pop_dim]))
     edges.append((prev, "output"))
     norm = actor.obs_norm
     metadata = {
-        "producer": f"lisan-deploy {__version__}", "layout": LAYOUT, "dt": dt, "timesteps": cfg.timesteps,
+        "producer": f"lisan-deploy {__version__}", "layout": LATERAL_LAYOUT if lateral else LAYOUT, "dt": dt, "timesteps": cfg.timesteps,
         "reset": cfg.reset.value, "preset": cfg.preset, "config": repr(cfg.to_dict()),
         "obs_norm": bool(cfg.obs_norm), "obs_mean": norm.mean.numpy(), "obs_var": norm.var.numpy(),
         "obs_clip": cfg.obs_clip,

@@ -28,7 +28,9 @@ class NirPolicy:
 
         graph = nir.read(str(source)) if not isinstance(source, nir.NIRGraph) else source
         meta = graph.metadata
-        if meta.get("layout") != "affine-cubalif/v1":
+        from .nir_export import LAYOUTS, LATERAL_LAYOUT
+
+        if meta.get("layout") not in LAYOUTS:
             raise LisanError(f"{source}: not a lisan-export NIR graph (layout {meta.get('layout')!r})")
         self.meta, self.T, self.soft = meta, int(meta["timesteps"]), meta["reset"] == "soft"
         t = lambda k: torch.as_tensor(np.asarray(meta[k]))  # noqa: E731
@@ -43,6 +45,9 @@ class NirPolicy:
         elif simulator == "snntorch":
             if self.soft:
                 raise LisanError("snnTorch's NIR import has no subtractive reset: run a soft-reset actor in Norse")
+            if meta["layout"] == LATERAL_LAYOUT:
+                raise LisanError("the lateral layout relies on a one-step delay of its back edges, verified in "
+                                 "Norse only: run it with simulator='norse'")
             from snntorch.import_nir import import_from_nir
 
             self.net = import_from_nir(copy.deepcopy(graph))  # it rewrites the graph it is given

@@ -1,9 +1,11 @@
 """NIR export verified in two simulators we did not write (Norse, snnTorch).
 
-For actors without lateral weights (popsan, popsan-sr, popsan-ref, stronger weights, T = 8, and the
-shipped Hopper popsan actor), the graph written by `lisan-export --nir` and read back runs in Norse
-(and, for hard reset, snnTorch): every spike of every spiking layer equals the float actor's own trace,
-and the decoded actions of exporters.nir_policy.NirPolicy are bit-identical, on 2,000 observations.
+The graph written by `lisan-export --nir` and read back runs in Norse (every actor) and snnTorch
+(hard reset, no lateral weights): every spike of every spiking layer equals the float actor's own
+trace, and the decoded actions of exporters.nir_policy.NirPolicy are bit-identical, on 2,000
+observations; for popsan, popsan-sr, popsan-ref, stronger weights, T = 8, the shipped Hopper popsan
+actor, and with lateral weights (explicit-current layout) lisan, lisan with a band topology, popsan-li
+and the shipped Hopper lisan actor.
 """
 
 import subprocess
@@ -36,7 +38,8 @@ def observations():
 
 def prefix(graph, k: int):
     """The graph cut after spiking layer k (its spikes become the output), metadata kept."""
-    keep = ["input"] + [f"{kind}{i}" for i in range(k + 1) for kind in ("affine", "lif")]
+    kinds = ("affine", "cur", "cdec", "lat", "lif")
+    keep = ["input"] + [f"{kind}{i}" for i in range(k + 1) for kind in kinds if f"{kind}{i}" in graph.nodes]
     nodes = {name: graph.nodes[name] for name in keep}
     n = graph.nodes[f"affine{k}"].weight.shape[0]
     nodes["output"] = nir.Output(output_type=np.array([n]))
@@ -47,7 +50,10 @@ def prefix(graph, k: int):
 ACTORS = {"popsan": lambda: make_actor("popsan"), "popsan-sr": lambda: make_actor("popsan-sr"),
           "popsan-ref": lambda: make_actor("popsan-ref"), "popsan-hot": lambda: make_actor("popsan", hot=True),
           "popsan-T8": lambda: make_actor("popsan-sr", timesteps=8, hot=True),
-          "shipped-popsan": lambda: load_actor(ROOT / "examples/hopper-popsan/actor.pt")[0]}
+          "shipped-popsan": lambda: load_actor(ROOT / "examples/hopper-popsan/actor.pt")[0],
+          "lisan": lambda: make_actor("lisan", hot=True), "lisan-band": lambda: make_actor("lisan", lateral="band", lateral_k=4),
+          "popsan-li": lambda: make_actor("popsan-li"),
+          "shipped-lisan": lambda: load_actor(ROOT / "examples/hopper-lisan/actor.pt")[0]}
 
 
 @pytest.mark.parametrize("name", list(ACTORS))
@@ -61,7 +67,8 @@ def test_every_spike_and_action_equal_in_norse_and_snntorch(tmp_path, name):
     with torch.no_grad():
         trace = actor.trace(torch.as_tensor(obs))
         want = actor(torch.as_tensor(obs)).numpy()
-    sims = ["norse"] + ([] if actor.config.reset.subtracts_threshold else ["snntorch"])
+    plain = not actor.config.reset.subtracts_threshold and actor.config.lateral == "none"
+    sims = ["norse"] + (["snntorch"] if plain else [])
     for sim in sims:
         policy = NirPolicy(graph, sim)
         assert torch.equal(policy.encode(torch.as_tensor(obs)), trace["encoder"])
@@ -76,15 +83,16 @@ def test_every_spike_and_action_equal_in_norse_and_snntorch(tmp_path, name):
 def test_what_nir_cannot_carry_is_refused_in_one_line(tmp_path):
     from lisan_deploy.errors import LisanError
 
-    with pytest.raises(LisanError, match="lateral"):
-        nir_graph(make_actor("lisan"))
+    with pytest.raises(LisanError, match="Norse only"):
+        NirPolicy(nir_graph(make_actor("popsan-li")), "snntorch")
     with pytest.raises(LisanError, match="pop-det"):
         nir_graph(make_actor("popsan", coding="pop"))
     with pytest.raises(LisanError, match="subtractive"):
         NirPolicy(nir_graph(make_actor("popsan-sr")), "snntorch")
-    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(ROOT / "examples/hopper-lisan/actor.pt"),
-                          "--nir", "--out-dir", str(tmp_path)], capture_output=True, text=True)
-    assert_one_line_error(res, "lisan-export", "lateral")
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli",
+                          str(ROOT / "examples/hopper-lisan-int8/actor.pt"), "--nir", "--out-dir", str(tmp_path)],
+                         capture_output=True, text=True)
+    assert_one_line_error(res, "lisan-export", "fixed-point checkpoint")
     assert not list(tmp_path.iterdir())
 
 
