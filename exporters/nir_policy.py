@@ -23,7 +23,9 @@ SIMULATORS = ("norse", "snntorch")
 
 
 class NirPolicy:
-    def __init__(self, source, simulator: str = "norse"):
+    def __init__(self, source, simulator: str = "norse", allow_inexact: bool = False):
+        """`allow_inexact` runs a client on a graph it cannot run exactly (snnTorch on a soft-reset actor:
+        its import resets by value); `self.exact` then says False. Without it such a pairing is refused."""
         import nir
 
         graph = nir.read(str(source)) if not isinstance(source, nir.NIRGraph) else source
@@ -33,6 +35,7 @@ class NirPolicy:
         if meta.get("layout") not in LAYOUTS:
             raise LisanError(f"{source}: not a lisan-export NIR graph (layout {meta.get('layout')!r})")
         self.meta, self.T, self.soft = meta, int(meta["timesteps"]), meta["reset"] == "soft"
+        self.exact = True
         t = lambda k: torch.as_tensor(np.asarray(meta[k]))  # noqa: E731
         self.obs_mean, self.obs_var = t("obs_mean").double(), t("obs_var").double()
         self.enc_mean, self.enc_std = t("encoder_mean").float(), t("encoder_std").float()
@@ -43,11 +46,14 @@ class NirPolicy:
 
             self.net = nt.from_nir(graph, dt=float(meta["dt"]), reset_method=reset_subtract if self.soft else reset_value)
         elif simulator == "snntorch":
-            if self.soft:
-                raise LisanError("snnTorch's NIR import has no subtractive reset: run a soft-reset actor in Norse")
             if meta["layout"] == LATERAL_LAYOUT:
                 raise LisanError("the lateral layout relies on a one-step delay of its back edges, verified in "
                                  "Norse only: run it with simulator='norse'")
+            if self.soft:
+                if not allow_inexact:
+                    raise LisanError("snnTorch's NIR import has no subtractive reset: run a soft-reset actor in Norse "
+                                     "(or allow_inexact=True to measure how far it drifts)")
+                self.exact = False
             from snntorch.import_nir import import_from_nir
 
             self.net = import_from_nir(copy.deepcopy(graph))  # it rewrites the graph it is given

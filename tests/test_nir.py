@@ -18,7 +18,7 @@ import torch
 
 from _lisan_run_common import assert_one_line_error
 from lisan_deploy.training import load_actor
-from test_onnx_export import make_actor
+from test_onnx_export import hopper_obs, make_actor  # noqa: F401 (hopper_obs: a fixture)
 
 nir = pytest.importorskip("nir")
 pytest.importorskip("norse")
@@ -31,9 +31,10 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # nirtorch's own, inside both clients
 
 
-def observations():
+def observations(hopper):
+    """300 real Hopper-v5 observations (a random-action rollout) and 1,700 random ones."""
     rng = np.random.default_rng(0)
-    return np.concatenate([rng.normal(0, 1, (1000, 11)), rng.normal(0.5, 3, (1000, 11))]).astype(np.float32)
+    return np.concatenate([hopper, rng.normal(0, 1, (850, 11)), rng.normal(0.5, 3, (850, 11))]).astype(np.float32)
 
 
 def prefix(graph, k: int):
@@ -57,13 +58,13 @@ ACTORS = {"popsan": lambda: make_actor("popsan"), "popsan-sr": lambda: make_acto
 
 
 @pytest.mark.parametrize("name", list(ACTORS))
-def test_every_spike_and_action_equal_in_norse_and_snntorch(tmp_path, name):
+def test_every_spike_and_action_equal_in_norse_and_snntorch(tmp_path, hopper_obs, name):
     actor = ACTORS[name]()
     path = tmp_path / "actor.nir"
     write_nir(actor, path)
     graph = nir.read(str(path))
     assert graph.metadata["reset"] == actor.config.reset.value and graph.metadata["timesteps"] == actor.config.timesteps
-    obs = observations()
+    obs = observations(hopper_obs)
     with torch.no_grad():
         trace = actor.trace(torch.as_tensor(obs))
         want = actor(torch.as_tensor(obs)).numpy()
@@ -103,3 +104,58 @@ def test_lisan_export_nir_writes_the_graph(tmp_path):
     assert str(tmp_path / "actor.nir") in res.stdout and (tmp_path / "actor.float.onnx").is_file()
     meta = nir.read(str(tmp_path / "actor.nir")).metadata
     assert meta["layout"] == "affine-cubalif/v1" and meta["dt"] == 1e-4 and "lisan-deploy" in meta["producer"]
+
+
+def test_the_graph_reads_back_with_the_formulas_parameters(tmp_path):
+    """Node types, shapes, edges and every CubaLIF parameter equal to the mapping of nir_export.py."""
+    for preset in ("popsan-sr", "lisan"):
+        actor = make_actor(preset)
+        write_nir(actor, tmp_path / f"{preset}.nir")
+        g = nir.read(str(tmp_path / f"{preset}.nir"))
+        cfg, dt = actor.config, g.metadata["dt"]
+        a, beta = cfg.current_decay, cfg.voltage_decay
+        lateral = cfg.lateral != "none"
+        assert g.metadata["layout"] == ("explicit-current/v1" if lateral else "affine-cubalif/v1")
+        for i, layer in enumerate(actor.layers):
+            aff, lif = g.nodes[f"affine{i}"], g.nodes[f"lif{i}"]
+            assert isinstance(aff, nir.Affine) and isinstance(lif, nir.CubaLIF)
+            np.testing.assert_array_equal(aff.weight, layer.ff.weight.detach().numpy())
+            np.testing.assert_array_equal(aff.bias, layer.ff.bias.detach().numpy())
+            n = aff.weight.shape[0]
+            want = {"tau_mem": dt / (1 - beta), "r": 1 / (1 - beta), "v_leak": 0.0, "v_reset": 0.0,
+                    "v_threshold": cfg.threshold,
+                    "tau_syn": dt if lateral else dt / (1 - a), "w_in": 1.0 if lateral else 1 / (1 - a)}
+            for field, value in want.items():
+                np.testing.assert_array_equal(getattr(lif, field), np.full(n, value, np.float32), err_msg=field)
+            if lateral:
+                assert {(f"affine{i}", f"cur{i}"), (f"cdec{i}", f"cur{i}"), (f"cur{i}", f"cdec{i}"), (f"cur{i}", f"lif{i}"),
+                        (f"lat{i}", f"lif{i}"), (f"lif{i}", f"lat{i}")} <= set(g.edges)
+                np.testing.assert_array_equal(g.nodes[f"lat{i}"].weight, layer.effective_lateral().detach().numpy())
+                np.testing.assert_array_equal(g.nodes[f"cdec{i}"].weight, (a * np.eye(n)).astype(np.float32))
+            else:
+                assert (f"affine{i}", f"lif{i}") in g.edges
+
+
+def test_a_known_inexact_client_is_reported_as_such(hopper_obs):
+    """snnTorch's import resets by value: a soft-reset actor is refused, and with allow_inexact it runs,
+    says it is not exact, and drifts (measured: about 98 % output-spike agreement)."""
+    from lisan_deploy.errors import LisanError
+
+    actor = make_actor("popsan-sr")
+    with pytest.raises(LisanError, match="subtractive"):
+        NirPolicy(nir_graph(actor), "snntorch")
+    policy = NirPolicy(nir_graph(actor), "snntorch", allow_inexact=True)
+    assert policy.exact is False and NirPolicy(nir_graph(actor), "norse").exact is True
+    obs = observations(hopper_obs)
+    with torch.no_grad():
+        want = actor.trace(torch.as_tensor(obs))["spikes"][-1].numpy()
+    _, spikes = policy(obs)
+    agreement = float((spikes == want).mean())
+    assert 0.9 < agreement < 1.0, agreement
+
+
+def test_nir_of_a_dan_checkpoint_is_one_line(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(ROOT / "examples/hopper-dan/actor.pt"),
+                          "--nir", "--out-dir", str(tmp_path)], capture_output=True, text=True)
+    assert_one_line_error(res, "lisan-export", "not a spiking actor")
+    assert not list(tmp_path.iterdir())
