@@ -138,7 +138,7 @@ def test_the_graph_reads_back_with_the_formulas_parameters(tmp_path):
 
 def test_a_known_inexact_client_is_reported_as_such(hopper_obs):
     """snnTorch's import resets by value: a soft-reset actor is refused, and with allow_inexact it runs,
-    says it is not exact, and drifts (measured: about 98 % output-spike agreement)."""
+    says it is not exact, and drifts (measured: 97.6 % output-spike agreement)."""
     from lisan_deploy.errors import LisanError
 
     actor = make_actor("popsan-sr")
