@@ -97,20 +97,14 @@ def main() -> int:
         ratio = f"{100 * s['ratio']:.2f}% [{100 * s['ratio_ci'][0]:.1f}, {100 * s['ratio_ci'][1]:.1f}]"
         cat = f"{s['deployed_catastrophes']} vs {s['reference_catastrophes']}"
         print(f"{label:<34} {ret:>24} {ratio:>24} {cat:>13}  {agree:<27} {f['action_error_mean']:.4f}", flush=True)
-    print(f"float return {float_returns.mean():.1f} [{result_ci(float_returns)}]; catastrophic: return below "
+    lo, hi = compare_returns(float_returns, float_returns)["reference_ci"]
+    print(f"float return {float_returns.mean():.1f} [{lo:.0f}, {hi:.0f}]; catastrophic: return below "
           f"{0.5 * np.median(float_returns):.1f} (half the float median)")
     if args.json:
         from lisan_deploy.atomic import write_text_atomic
 
         write_text_atomic(args.json, json.dumps(result, indent=2))
     return 0
-
-
-def result_ci(returns) -> str:
-    from lisan_deploy.stats import compare_returns
-
-    s = compare_returns(returns, returns)
-    return f"{s['reference_ci'][0]:.0f}, {s['reference_ci'][1]:.0f}"
 
 
 if __name__ == "__main__":

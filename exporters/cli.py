@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -72,8 +73,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.int8 and args.bits not in (None, 8):
         raise LisanError("--int8 means --bits 8; give one of them")
-    if args.bits is not None and not 2 <= args.bits <= 8:
-        raise LisanError(f"--bits must lie in 2..8, not {args.bits}")
     bits = 8 if args.int8 else args.bits
 
     from lisan_deploy.atomic import write_bytes_atomic
@@ -176,7 +175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from lisan_deploy.runtime.c_codegen import generate_c
 
         header = f"{stem}.{tag}.h"
-        if not __import__("re").fullmatch(r"[A-Za-z0-9._-]+", stem):
+        if not re.fullmatch(r"[A-Za-z0-9._-]+", stem):
             header = f"lisan_actor.{tag}.h"  # a name with other characters stays out of the #include
         code = generate_c(netlist, doc["content_hash"], header)
         for path, text in ((out_dir / f"{stem}.{tag}.c", code.source), (out_dir / header, code.header)):

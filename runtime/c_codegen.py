@@ -44,11 +44,6 @@ class GeneratedC:
     header: str
     content_hash: str
 
-    @property
-    def spikes_size(self) -> int:
-        m = re.search(r"#define LISAN_SPIKES_SIZE (\d+)", self.header)
-        return int(m.group(1))
-
 
 def _safe(text: str) -> str:
     """Provenance for a comment: letters, digits and . _ - : / + = only (no '*/', no control characters)."""

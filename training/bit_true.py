@@ -124,10 +124,6 @@ def quantize(actor, fp: FixedPointConfig, norm=None) -> IntegerActor:
     """The integers of `actor` at `fp`, computed as exporters/quantize.py computes them (same float64
     operations in the same order, so the same integers; tests/test_bit_true.py compares them).
     `norm`: the observation statistics to fold in (default the actor's own)."""
-    return _quantize(actor, fp, actor.obs_norm if norm is None else norm)
-
-
-def _quantize(actor, fp: FixedPointConfig, norm) -> IntegerActor:
     from lisan_deploy.exporters.quantize import (GAUSS_TABLE_FRAC_BITS, OBS_FRAC_BITS, STIM_BITS, TANH_TABLE_FRAC_BITS,
                                     gaussian_table, observation_clip, tanh_table)
 
@@ -135,6 +131,7 @@ def _quantize(actor, fp: FixedPointConfig, norm) -> IntegerActor:
     if len(fp.weight_shifts) != len(actor.layers):
         raise LisanError(f"fixed-point configuration has {len(fp.weight_shifts)} weight exponents for "
                          f"{len(actor.layers)} spiking layers")
+    norm = actor.obs_norm if norm is None else norm
     d64 = lambda t: t.detach().double()  # noqa: E731
     mu, sigma = d64(actor.encoder.mean)[0], d64(actor.encoder.std)[0]
 
@@ -352,7 +349,7 @@ def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, 
     ia = quantize(actor, fp, norm) if integers is None else integers
     q = quantize_observation(ia, obs)
     a_int, enc = encoder_integers(ia, q, cfg.coding, T)
-    grad = torch.is_grad_enabled()
+    grad = torch.is_grad_enabled() and not trace  # a trace reports integers; it carries no gradient
     from lisan_deploy.exporters.quantize import OBS_FRAC_BITS, STIM_BITS
 
     if grad:  # the float encoder at the quantized observation carries the gradient to mu and sigma
@@ -366,9 +363,14 @@ def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, 
                                                          as_neuron), enc)
     else:
         x = enc / (1 << STIM_BITS) if cfg.coding == "pop" else enc
-    spikes = []
+    spikes, volts, currents = [], [], []
     for layer in ia.layers:
-        x = spiking_layer(layer, x)
+        if trace:  # the same integers, with the states kept
+            x, v, c = layer_integers(layer, x, currents=True)
+            volts.append(v)
+            currents.append(c)
+        else:
+            x = spiking_layer(layer, x)
         spikes.append(x)
     counts = x.detach().sum(0)
     y, action, p = decoder_integers(ia, counts)
@@ -380,11 +382,8 @@ def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, 
         action = straight_through(torch.tanh(pre) * cfg.act_limit, action)
     if not trace:
         return action
-    with torch.no_grad():
-        states = [layer_integers(layer, s_in, currents=True) for layer, s_in in
-                  zip(ia.layers, [enc / (1 << STIM_BITS) if cfg.coding == "pop" else enc, *spikes[:-1]])]
     return {"obs_int": q, "stimulation": a_int, "encoder": enc, "spikes": spikes,
-            "volts": [s[1] for s in states], "currents": [s[2] for s in states], "counts": counts,
+            "volts": volts, "currents": currents, "counts": counts,
             "pre_activation": p, "action_int": y, "action": action, "integers": ia}
 
 

@@ -52,8 +52,9 @@ class ReplayBuffer:
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        if state["capacity"] != self.capacity:
-            raise ValueError(f"replay capacity {state['capacity']} != {self.capacity}")
+        """Restore a saved buffer into one of at least its size (fine-tuning may give a larger capacity)."""
+        if state["size"] > self.capacity:
+            raise ValueError(f"replay buffer of {state['size']} transitions does not fit capacity {self.capacity}")
         n = state["size"]
         for f in self.FIELDS:
             getattr(self, f)[:n] = state[f].numpy()

@@ -171,8 +171,7 @@ class Trainer:
         for opt, lr in ((self.agent.actor_opt, self.run.td3.actor_lr), (self.agent.critic_opt, self.run.td3.critic_lr)):
             for group in opt.param_groups:
                 group["lr"] = lr
-        self.buffer.load_state_dict(dict(state["buffer"], capacity=self.buffer.capacity)
-                                    if state["buffer"]["size"] <= self.buffer.capacity else state["buffer"])
+        self.buffer.load_state_dict(state["buffer"])
 
     def load_state_dict(self, s: dict) -> None:
         self.agent.load_state_dict(s["agent"])
