@@ -45,6 +45,11 @@ class ReplayBuffer:
         idx = rng.integers(0, self.size, size=batch_size)
         return Batch(*(torch.from_numpy(getattr(self, f)[idx]) for f in self.FIELDS))
 
+    def recent_obs(self, n: int) -> np.ndarray:
+        """The last min(n, size) stored observations, oldest first."""
+        n = min(n, self.size)
+        return self.obs[(self.pos - n + np.arange(n)) % self.capacity]
+
     def state_dict(self) -> dict:
         n = self.size  # only the filled part travels
         state = {f: torch.from_numpy(getattr(self, f)[:n].copy()) for f in self.FIELDS}

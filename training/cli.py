@@ -12,6 +12,7 @@ from lisan_deploy.config import CODINGS, LATERALS, PRESETS, RESETS, preset_confi
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
 from lisan_deploy.training.finetune import FineTuneMethod
+from lisan_deploy.training.recipe import RECIPES, Recipe
 
 DEFAULT_STEPS = 1_000_000
 # Fine-tuning starts from a trained actor: small steps, no random-action phase.
@@ -49,7 +50,10 @@ TD3_HELP = {
     "buffer_size": "replay buffer capacity", "expl_noise": "exploration noise std (times the action limit)",
     "target_noise": "target policy smoothing noise std", "noise_clip": "clip of the target policy noise",
     "start_steps": "steps of uniformly random actions before learning starts",
+    "update_after": "step from which updates happen (default: --start-steps; PopSAN's code: 1000)",
+    "update_every": "every N steps, N updates in a row (default 1; PopSAN's code: 50)",
 }
+TD3_TYPES = {"update_after": count(0), "update_every": count(1)}  # the rest: the type of the field's default
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,6 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", default="hopper",
                    help=f"environment: {', '.join(SHORT_NAMES)} or a Gymnasium id such as Pendulum-v1")
     p.add_argument("--preset", default="lisan", help=f"actor preset: {', '.join(PRESETS)}")
+    p.add_argument("--recipe", choices=RECIPES, default=Recipe.PAPER.value,
+                   help="whose training recipe supplies the defaults: paper (the LISAN paper's TD3, one update "
+                        "per step after --start-steps; the preset's coding) or popsan (PopSAN's public code: "
+                        "updates from step 1000, 50 every 50 steps, actor lr 1e-4, Poisson coding on Hopper and "
+                        "Walker2d); flags given explicitly override it")
     p.add_argument("--out", default=None, help="run directory (default runs/<preset>-<env>-s<seed>)")
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue the interrupted run in RUN_DIR (its configuration is read from there)")
@@ -102,8 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     td3 = p.add_argument_group("TD3")
     for f in dataclasses.fields(TD3Config):
         if f.name in TD3_HELP:
-            td3.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
-                             help=TD3_HELP[f.name])
+            td3.add_argument("--" + f.name.replace("_", "-"), type=TD3_TYPES.get(f.name, type(f.default)),
+                             default=f.default, help=TD3_HELP[f.name])
     return p
 
 
@@ -122,8 +131,7 @@ def given_flags(argv: Sequence[str] | None) -> set[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from lisan_deploy.training.td3 import TD3Config
-    from lisan_deploy.training.train import LoopConfig, RunConfig, resume_run, start_run
+    from lisan_deploy.training.train import resume_run, start_run
 
     steps = getattr(args, "steps", None)  # None: not given on the command line
     if args.resume:
@@ -136,24 +144,45 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif args.fixed_point is not None or args.init is not None:
         trainer = start_fine_tune(args, argv, steps)
     else:
-        overrides = {name: getattr(args, name) for name in ACTOR_FLAGS}
-        if args.no_obs_norm:
-            overrides["obs_norm"] = False
-        actor_cfg = preset_config(args.preset, **overrides)
-        td3_cfg = TD3Config(**{f: getattr(args, f) for f in TD3_HELP})
-        loop = LoopConfig(env=args.env, total_steps=DEFAULT_STEPS if steps is None else steps, seed=args.seed,
-                          eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                          eval_max_steps=args.eval_max_steps, threads=args.threads)
+        run = run_config(args, argv)
         out = args.out or f"runs/{args.preset}-{args.env}-s{args.seed}"
-        trainer = start_run(out, RunConfig(actor_cfg, td3_cfg, loop))
-        if loop.total_steps <= td3_cfg.start_steps:
-            print(f"lisan-train: warning: --steps {loop.total_steps} is not above --start-steps {td3_cfg.start_steps}: "
-                  "every action is random and no update happens (the actor stays as initialised)", file=sys.stderr)
+        trainer = start_run(out, run)
+        td3_cfg, total = run.td3, run.loop.total_steps
+        if total <= td3_cfg.start_steps:
+            print(f"lisan-train: warning: --steps {total} is not above --start-steps {td3_cfg.start_steps}: "
+                  "every action is random and the run ends in its random-action phase", file=sys.stderr)
+        if total < td3_cfg.first_update:
+            print(f"lisan-train: warning: --steps {total} is below the first update (step {td3_cfg.first_update}): "
+                  "no update happens (the actor stays as initialised)", file=sys.stderr)
     history = trainer.train(progress=not args.quiet)
     best = max(h["eval_return"] for h in history)
     print(f"done: {trainer.step} steps, last evaluation {history[-1]['eval_return']:.1f}, best {best:.1f}; "
           f"files in {trainer.run_dir}")
     return 0
+
+
+def run_config(args, argv):
+    """The RunConfig of a new training run from parsed flags: the recipe's defaults under the flags given."""
+    from lisan_deploy.envs import resolve_env_id
+    from lisan_deploy.training.td3 import TD3Config
+    from lisan_deploy.training.train import LoopConfig, RunConfig
+
+    given = given_flags(argv)
+    recipe = Recipe(args.recipe)
+    overrides = {name: getattr(args, name) for name in ACTOR_FLAGS}
+    if args.no_obs_norm:
+        overrides["obs_norm"] = False
+    actor_cfg = preset_config(args.preset, **overrides)
+    coding = recipe.coding(resolve_env_id(args.env), actor_cfg.architecture)
+    if coding is not None and "--coding" not in given:
+        actor_cfg = actor_cfg.replace(coding=coding)
+    td3 = {f: getattr(args, f) for f in TD3_HELP}
+    td3.update({k: v for k, v in recipe.td3_defaults().items() if "--" + k.replace("_", "-") not in given})
+    steps = getattr(args, "steps", None)
+    loop = LoopConfig(env=args.env, total_steps=DEFAULT_STEPS if steps is None else steps, seed=args.seed,
+                      eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                      eval_max_steps=args.eval_max_steps, threads=args.threads)
+    return RunConfig(actor_cfg, TD3Config(**td3), loop, recipe=recipe.value)
 
 
 def start_fine_tune(args, argv, steps):

@@ -44,3 +44,20 @@ def evaluate_policy(policy, env, episodes: int, seed: int, max_steps: int = 1000
     """Episodes of a numpy policy (obs -> action), such as the integer engine's `act`."""
     results = [run_episode(policy, env, seed + i, max_steps) for i in range(episodes)]
     return EvalResult(np.array([r for r, _ in results]), np.array([n for _, n in results]))
+
+
+DEAD_SAMPLE = 1000  # the most recent stored observations the output population is judged on
+
+
+@torch.no_grad()
+def output_saturation(actor: torch.nn.Module, obs: np.ndarray) -> tuple[float, float] | None:
+    """Fractions of output neurons that never fire, and that fire at every timestep, over `obs`
+    (raw observations, shape (n, obs_dim)). Either kind passes no surrogate gradient once its voltage
+    is far from threshold: a population that is all of them is dead. None for a non-spiking actor or
+    no observations. Random generators are left as they were (a Poisson encoder draws here)."""
+    if not hasattr(actor, "trace") or len(obs) == 0:
+        return None
+    with torch.random.fork_rng():
+        spikes = actor.trace(torch.as_tensor(obs, dtype=torch.float32))["spikes"][-1]  # (T, n, N)
+    rate = spikes.mean(dim=(0, 1))
+    return float((rate == 0).double().mean()), float((rate == 1).double().mean())

@@ -35,6 +35,10 @@ class TD3Config:
     target_noise: float = 0.2
     noise_clip: float = 0.5
     start_steps: int = 10_000
+    # Updates begin at step `update_after` (None: at start_steps) and come `update_every` at a time
+    # every `update_every` steps: one update per step on average either way (PopSAN's code: 1000, 50).
+    update_after: int | None = None
+    update_every: int = 1
     critic_hidden: tuple[int, ...] = (256, 256)
 
     def __post_init__(self) -> None:
@@ -48,8 +52,15 @@ class TD3Config:
             (all(math.isfinite(x) and x >= 0 for x in (self.expl_noise, self.target_noise, self.noise_clip)),
              "noise scales and the noise clip must not be negative"),
             (self.start_steps >= 0, "start_steps must not be negative"),
+            (self.update_after is None or self.update_after >= 0, "update_after must not be negative"),
+            (self.update_every >= 1, "update_every must be at least 1"),
             (len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1, "critic_hidden needs positive sizes"),
         ])
+
+    @property
+    def first_update(self) -> int:
+        """The step from which updates happen."""
+        return self.start_steps if self.update_after is None else self.update_after
 
 
 class TD3Agent(nn.Module):

@@ -36,13 +36,16 @@ from lisan_deploy.errors import LisanError, shorten
 from .actor import build_actor
 from .buffer import ReplayBuffer
 from .checkpoint import actor_checkpoint, load_torch_file, save_torch_atomic
-from .evaluate import evaluate, evaluate_policy
+from .evaluate import DEAD_SAMPLE, evaluate, evaluate_policy, output_saturation
 from .finetune import (FineTuneConfig, FineTuneMethod, IntegerBehaviour, Source, distill_update, integer_engine,
                        teacher_of)
 from .td3 import TD3Agent, TD3Config
 
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes use seeds seed + 10000 + i
-CURVE_FIELDS = ("step", "episodes", "eval_return", "eval_return_std", "eval_length", "wall_s", "steps_per_s")
+# out_never / out_always: fractions of output neurons silent / firing at every timestep on the last
+# 1,000 stored observations (the float actor's spikes; empty for DAN): a dead output population shows.
+CURVE_FIELDS = ("step", "episodes", "eval_return", "eval_return_std", "eval_length", "wall_s", "steps_per_s",
+                "out_never", "out_always")
 
 
 @dataclass
@@ -71,9 +74,11 @@ class RunConfig:
     td3: TD3Config
     loop: LoopConfig
     fine_tune: FineTuneConfig | None = None  # set: fixed-point fine-tuning of a trained actor (finetune.py)
+    recipe: str = "paper"  # whose defaults the values above were resolved from (recipe.py); a record only
 
     def to_dict(self) -> dict:
-        d = {"actor": self.actor.to_dict(), "td3": dataclasses.asdict(self.td3), "loop": dataclasses.asdict(self.loop)}
+        d = {"actor": self.actor.to_dict(), "td3": dataclasses.asdict(self.td3), "loop": dataclasses.asdict(self.loop),
+             "recipe": self.recipe}
         if self.fine_tune is not None:
             d["fine_tune"] = self.fine_tune.to_dict()
         return d
@@ -82,7 +87,8 @@ class RunConfig:
     def from_dict(cls, d: dict) -> "RunConfig":
         td3 = dict(d["td3"], critic_hidden=tuple(d["td3"]["critic_hidden"]))
         fine_tune = FineTuneConfig(**d["fine_tune"]) if d.get("fine_tune") else None
-        return cls(ActorConfig.from_dict(d["actor"]), TD3Config(**td3), LoopConfig(**d["loop"]), fine_tune)
+        return cls(ActorConfig.from_dict(d["actor"]), TD3Config(**td3), LoopConfig(**d["loop"]), fine_tune,
+                   d.get("recipe", "paper"))
 
 
 def complete_actor_config(cfg: ActorConfig, env) -> ActorConfig:
@@ -218,7 +224,7 @@ class Trainer:
         bar = tqdm(total=loop.total_steps, initial=self.step, disable=not progress, unit="step",
                    dynamic_ncols=True, mininterval=1.0, desc=f"{self.run.actor.preset} {self.env_id}")
         if self.history:
-            bar.set_postfix(eval=f"{self.history[-1]['eval_return']:.1f}")
+            bar.set_postfix(self.progress_fields())
         self.reset_env()
         if self.fine_tune is not None and self.step == 0 and not self.history:
             self.evaluate_and_save()  # step 0: the post-training integer actor, where fine-tuning starts
@@ -263,7 +269,7 @@ class Trainer:
             self.learn()
             if self.step % loop.eval_every == 0 or self.step == loop.total_steps:
                 self.evaluate_and_save()
-                bar.set_postfix(eval=f"{self.history[-1]['eval_return']:.1f}")
+                bar.set_postfix(self.progress_fields())
                 save_resume_at_episode_end = True
             bar.update(1)
             if terminated or truncated:
@@ -274,14 +280,23 @@ class Trainer:
                     save_resume_at_episode_end = False
                 self.reset_env()
 
+    def progress_fields(self) -> dict:
+        """The last evaluation for the progress line, with the output population's silent / saturated share."""
+        last = self.history[-1]
+        fields = {"eval": f"{last['eval_return']:.1f}"}
+        if last.get("out_never") is not None:
+            fields["out silent/saturated"] = f"{last['out_never']:.0%}/{last['out_always']:.0%}"
+        return fields
+
     def learn(self) -> None:
         """The update of this step, if any: TD3 (after start_steps), or with fine-tuning its method."""
         td3, ft = self.run.td3, self.fine_tune
         if self.buffer.size < td3.batch_size:
             return
         if ft is None:
-            if self.step >= td3.start_steps:
-                self.agent.update(self.buffer.sample(td3.batch_size, self.rng))
+            if self.step >= td3.first_update and self.step % td3.update_every == 0:
+                for _ in range(td3.update_every):
+                    self.agent.update(self.buffer.sample(td3.batch_size, self.rng))
         elif ft.method is FineTuneMethod.DISTILL:
             distill_update(self.agent, self.buffer.sample(td3.batch_size, self.rng).obs, self.teacher, ft.fixed_point)
         else:
@@ -298,12 +313,15 @@ class Trainer:
         else:  # the integer actor's own returns: the engine on the netlist lisan-export writes
             engine = integer_engine(actor, ft.fixed_point, self.env_id)
             result = evaluate_policy(engine.act, self.eval_env, loop.eval_episodes, seed0, loop.eval_max_steps)
+        saturation = output_saturation(actor, self.buffer.recent_obs(DEAD_SAMPLE))
         actor.train()
         wall = self.wall_offset + time.perf_counter() - self.start_time
+        never, always = (None, None) if saturation is None else (round(x, 4) for x in saturation)
         self.history.append({
             "step": self.step, "episodes": self.episodes, "eval_return": result.mean,
             "eval_return_std": result.std, "eval_length": float(result.lengths.mean()),
             "wall_s": round(wall, 2), "steps_per_s": round(self.step / max(wall, 1e-9), 2),
+            "out_never": never, "out_always": always,
         })
         write_curve_csv(self.history, self.run_dir / "curve.csv")
         ckpt = actor_checkpoint(actor, self.env_id, self.step, loop.seed, result.mean,
