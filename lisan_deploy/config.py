@@ -67,10 +67,10 @@ class ActorConfig:
         if self.reset in RESETS:
             object.__setattr__(self, "reset", Reset(self.reset))
         checks = [
-            (self.architecture in ARCHITECTURES, f"architecture must be one of {ARCHITECTURES}"),
-            (self.coding in CODINGS, f"coding must be one of {', '.join(CODINGS)}"),
-            (self.reset in RESETS, f"reset must be one of {', '.join(RESETS)}"),
-            (self.lateral in LATERALS, f"lateral must be one of {', '.join(LATERALS)}"),
+            (self.architecture in ARCHITECTURES, f"architecture must be one of {ARCHITECTURES}, not {self.architecture!r}"),
+            (self.coding in CODINGS, f"coding must be one of {', '.join(CODINGS)}, not {self.coding!r}"),
+            (self.reset in RESETS, f"reset must be one of {', '.join(RESETS)}, not {self.reset!r}"),
+            (self.lateral in LATERALS, f"lateral must be one of {', '.join(LATERALS)}, not {self.lateral!r}"),
             (len(self.hidden) >= 1 and min(self.hidden) > 0, "hidden needs at least one positive layer size"),
             (self.timesteps >= 1, "timesteps must be at least 1"),
             (self.encoder_pop >= 1 and self.decoder_pop >= 1, "populations must have at least one neuron"),

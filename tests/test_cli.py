@@ -97,7 +97,8 @@ FLAGS = [
     "--encoder-threshold", "--std-init", "--obs-clip",
     # TD3
     "--actor-lr", "--critic-lr", "--batch-size", "--gamma", "--tau", "--policy-delay", "--buffer-size",
-    "--expl-noise", "--target-noise", "--noise-clip", "--start-steps",
+    "--expl-noise", "--target-noise", "--noise-clip", "--start-steps", "--update-after", "--update-every",
+    "--recipe",
     # fixed-point fine-tuning
     "--fixed-point", "--init", "--fine-tune", "--critic-warmup",
 ]

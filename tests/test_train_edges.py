@@ -32,7 +32,7 @@ def test_a_budget_at_or_below_start_steps_warns(tmp_path):
     res = lisan_train(*TINY, "--steps", "200", "--start-steps", "200", "--eval-every", "200", "--out",
                       str(tmp_path / "run"), cwd=tmp_path)
     assert res.returncode == 0
-    assert "warning: --steps 200 is not above --start-steps 200" in res.stderr and "no update" in res.stderr
+    assert "warning: --steps 200 is not above --start-steps 200" in res.stderr and "random-action phase" in res.stderr
     res = lisan_train(*TINY, "--steps", "400", "--start-steps", "200", "--eval-every", "200", "--out",
                       str(tmp_path / "run2"), cwd=tmp_path)
     assert res.returncode == 0 and "warning" not in res.stderr

@@ -50,7 +50,7 @@ TD3_HELP = {
     "buffer_size": "replay buffer capacity", "expl_noise": "exploration noise std (times the action limit)",
     "target_noise": "target policy smoothing noise std", "noise_clip": "clip of the target policy noise",
     "start_steps": "steps of uniformly random actions before learning starts",
-    "update_after": "step from which updates happen (default: --start-steps; PopSAN's code: 1000)",
+    "update_after": "step from which updates happen (default: where the random actions end; PopSAN's code: 1000)",
     "update_every": "every N steps, N updates in a row (default 1; PopSAN's code: 50)",
 }
 TD3_TYPES = {"update_after": count(0), "update_every": count(1)}  # the rest: the type of the field's default
@@ -75,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="lisan", help=f"actor preset: {', '.join(PRESETS)}")
     p.add_argument("--recipe", choices=RECIPES, default=Recipe.PAPER.value,
                    help="whose training recipe supplies the defaults: paper (the LISAN paper's TD3, one update "
-                        "per step after --start-steps; the preset's coding) or popsan (PopSAN's public code: "
+                        "per step once the random actions end; the preset's coding) or popsan (PopSAN's public code: "
                         "updates from step 1000, 50 every 50 steps, actor lr 1e-4, Poisson coding on Hopper and "
                         "Walker2d); flags given explicitly override it")
     p.add_argument("--out", default=None, help="run directory (default runs/<preset>-<env>-s<seed>)")
@@ -131,6 +131,16 @@ def given_flags(argv: Sequence[str] | None) -> set[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    trainer = prepare(args, argv)
+    history = trainer.train(progress=not args.quiet)
+    best = max(h["eval_return"] for h in history)
+    print(f"done: {trainer.step} steps, last evaluation {history[-1]['eval_return']:.1f}, best {best:.1f}; "
+          f"files in {trainer.run_dir}")
+    return 0
+
+
+def prepare(args: argparse.Namespace, argv: Sequence[str] | None):
+    """The Trainer that the parsed command line asks for: resumed, fine-tuning, or a new run."""
     from lisan_deploy.training.train import resume_run, start_run
 
     steps = getattr(args, "steps", None)  # None: not given on the command line
@@ -154,11 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if total < td3_cfg.first_update:
             print(f"lisan-train: warning: --steps {total} is below the first update (step {td3_cfg.first_update}): "
                   "no update happens (the actor stays as initialised)", file=sys.stderr)
-    history = trainer.train(progress=not args.quiet)
-    best = max(h["eval_return"] for h in history)
-    print(f"done: {trainer.step} steps, last evaluation {history[-1]['eval_return']:.1f}, best {best:.1f}; "
-          f"files in {trainer.run_dir}")
-    return 0
+    return trainer
 
 
 def run_config(args, argv):

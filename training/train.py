@@ -42,6 +42,7 @@ from .finetune import (FineTuneConfig, FineTuneMethod, IntegerBehaviour, Source,
 from .td3 import TD3Agent, TD3Config
 
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes use seeds seed + 10000 + i
+OBSERVE_EVERY = 500
 # out_never / out_always: fractions of output neurons silent / firing at every timestep on the last
 # 1,000 stored observations (the float actor's spikes; empty for DAN): a dead output population shows.
 CURVE_FIELDS = ("step", "episodes", "eval_return", "eval_return_std", "eval_length", "wall_s", "steps_per_s",
@@ -150,6 +151,9 @@ class Trainer:
         self.wall_offset = 0.0  # wall time of earlier sessions of a resumed run
         self.resume_step = None  # the step of the last resume point written or loaded
         self.obs = None
+        # Called with the trainer every OBSERVE_EVERY steps and after each evaluation (lisan-sweep's
+        # status file); it must not touch the training state.
+        self.observer = None
 
     # -- state that survives an interruption ------------------------------------------------------
     def state_dict(self) -> dict:
@@ -272,6 +276,8 @@ class Trainer:
                 bar.set_postfix(self.progress_fields())
                 save_resume_at_episode_end = True
             bar.update(1)
+            if self.observer is not None and (self.step % OBSERVE_EVERY == 0 or self.step % loop.eval_every == 0):
+                self.observer(self)
             if terminated or truncated:
                 self.episodes += 1
                 if save_resume_at_episode_end:

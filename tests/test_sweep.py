@@ -1,0 +1,148 @@
+"""lisan-sweep: the grid, its checks before anything runs, and a sweep through a local Ray that is
+killed in the middle and started again (finished trials skipped, interrupted ones resumed, none lost)."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from lisan_deploy.errors import LisanError
+from lisan_deploy.training.sweep import Grid, check_trials, open_sweep, parse_seeds, read_status, save_sweep
+
+
+def grid(**kw):
+    d = dict(envs=["Pendulum-v1"], presets=["popsan", "dan"], seeds=[0, 1], flags={"steps": 1000})
+    d.update(kw)
+    return Grid.from_dict(d)
+
+
+def test_trials_are_the_product_of_the_axes_with_preset_flags_on_top():
+    g = grid(axes={"coding": ["pop-det", "pop-poisson"]}, preset_flags={"dan": {"actor-lr": 1e-3}})
+    trials = g.trials()
+    assert len(trials) == 2 * 2 * 2
+    names = {t.name for t in trials}
+    assert "Pendulum-v1/popsan,coding=pop-poisson/s1" in names and "Pendulum-v1/dan,coding=pop-det/s0" in names
+    dan = next(t for t in trials if t.preset == "dan")
+    assert dan.argv[dan.argv.index("--actor-lr") + 1] == "0.001"
+    assert "--actor-lr" not in next(t for t in trials if t.preset == "popsan").argv
+    assert dan.train_argv(Path("d"))[:6] == ["--env", "Pendulum-v1", "--preset", "dan", "--seed", "0"]
+
+
+@pytest.mark.parametrize("text, seeds", [("0-3", [0, 1, 2, 3]), ("0,3,5", [0, 3, 5]), ("2", [2]), ([4, 1], [4, 1])])
+def test_seeds(text, seeds):
+    assert parse_seeds(text) == seeds
+
+
+@pytest.mark.parametrize("text", ["0,0", "-1", "3-1x", "", "a-b", [1, 1]])
+def test_bad_seeds_are_refused(text):
+    with pytest.raises(LisanError):
+        parse_seeds(text)
+
+
+@pytest.mark.parametrize("change, named", [
+    (dict(presets=["popsan", "lisn"]), "lisn"),
+    (dict(envs=["Pendulum-v1", "hoper"]), "hoper"),
+    (dict(flags={"steps": 1000, "actor-lrr": 1e-4}), "actor-lrr"),
+    (dict(flags={"steps": 1000, "coding": "pop-xyz"}), "pop-xyz"),
+    (dict(axes={"reset": ["soft", "sideways"]}), "sideways"),
+])
+def test_a_bad_grid_is_refused_before_anything_runs_naming_what(tmp_path, change, named):
+    with pytest.raises(LisanError, match=named):
+        g = grid(**change)
+        check_trials(g.trials(), tmp_path)
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("flag", ["seed", "out", "resume", "init"])
+def test_flags_the_sweep_sets_itself_are_refused(flag):
+    with pytest.raises(LisanError, match=flag):
+        grid(flags={flag: "x"})
+
+
+def test_a_sweep_directory_of_another_grid_is_refused_unless_extended(tmp_path):
+    g, trials = open_sweep(tmp_path, grid(), extend=False)
+    save_sweep(tmp_path, g, trials)
+    assert open_sweep(tmp_path, None, extend=False)[1] == trials  # no grid: continue the stored one
+    assert open_sweep(tmp_path, grid(), extend=False)[1] == trials
+    with pytest.raises(LisanError, match="another grid"):
+        open_sweep(tmp_path, grid(seeds=[0, 1, 2]), extend=False)
+    g2, more = open_sweep(tmp_path, grid(seeds=[2]), extend=True)
+    assert more[:4] == trials and {t.seed for t in more[4:]} == {2} and g2.seeds == [0, 1, 2]
+    with pytest.raises(LisanError, match="other flags"):
+        open_sweep(tmp_path, grid(flags={"steps": 2000}), extend=True)
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "x").write_text("")
+    with pytest.raises(LisanError, match="not empty"):
+        open_sweep(tmp_path / "other", grid(), extend=False)
+
+
+def sweep_cmd(sweep_dir):
+    return [sys.executable, "-m", "lisan_deploy.training.sweep_cli", str(sweep_dir), "--env", "Pendulum-v1",
+            "--preset", "popsan", "dan", "--seeds", "0-1", "--cpus", "2", "--refresh", "1",
+            "--set", "steps=2400", "--set", "eval-every=600", "--set", "eval-episodes=1", "--set", "start-steps=400",
+            "--set", "hidden=32 32", "--set", "buffer-size=5000"]
+
+
+def resume_step(run_dir):
+    import torch
+
+    path = run_dir / "resume.pt"
+    return int(torch.load(path, weights_only=True)["step"]) if path.exists() else 0
+
+
+def test_a_killed_sweep_started_again_skips_finished_trials_and_resumes_the_others(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(sweep_cmd(sweep_dir), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
+                            start_new_session=True)
+    trial_dirs = [sweep_dir / "Pendulum-v1" / p / f"s{s}" for p in ("popsan", "dan") for s in (0, 1)]
+    deadline = time.monotonic() + 300
+    try:
+        # Kill the driver once two trials have a resume point past their first evaluation.
+        while sum(resume_step(d) >= 600 for d in trial_dirs) < 2:
+            assert proc.poll() is None, proc.stdout.read().decode()
+            assert time.monotonic() < deadline, "no resume point within 5 minutes"
+            time.sleep(0.5)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    at_kill = {d: resume_step(d) for d in trial_dirs}
+    assert any(0 < s < 2400 for s in at_kill.values())
+    time.sleep(3)  # Ray's raylet ends the dead driver's workers
+    done = subprocess.run(sweep_cmd(sweep_dir), capture_output=True, text=True, env=env, timeout=400)
+    assert done.returncode == 0, done.stderr
+    assert "4 of 4 trials done" in done.stderr
+    for d in trial_dirs:
+        status = read_status(d)
+        assert status["state"] == "done" and status["step"] == 2400
+        if 0 < at_kill[d] < 2400:
+            assert status["started_at"] == at_kill[d], d  # resumed from its resume point, not retrained
+        with open(d / "curve.csv") as f:
+            steps = [int(r["step"]) for r in csv.DictReader(f)]
+        assert steps == [600, 1200, 1800, 2400], d  # nothing lost, nothing evaluated twice
+    # Started again once more: nothing left to run, and no Ray is started for it.
+    again = subprocess.run(sweep_cmd(sweep_dir), capture_output=True, text=True, env=env, timeout=120)
+    assert again.returncode == 0 and "4 done, 0 to run" in again.stderr
+    assert json.loads((sweep_dir / "sweep.json").read_text())["format"] == "lisan-sweep"
+
+
+def test_a_failing_trial_stops_no_other_and_is_listed(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    cmd = sweep_cmd(sweep_dir)
+    cmd[cmd.index("steps=2400")] = "steps=400"
+    # A run directory in the way of one trial (a file where its folder goes) makes that trial fail.
+    (sweep_dir / "Pendulum-v1" / "dan").mkdir(parents=True)
+    (sweep_dir / "Pendulum-v1" / "dan" / "s1").write_text("in the way")
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2 and "not empty" in out.stderr  # a non-empty folder without sweep.json: refused
+    (sweep_dir / "sweep.json").write_text(json.dumps({"format": "lisan-sweep", "version": 1,
+                                                      "grid": grid(flags={}).to_dict(), "trials": []}))
+    out = subprocess.run(cmd + ["--extend"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 1, out.stderr
+    assert "3 of 4 trials done" in out.stderr and "failed: Pendulum-v1/dan/s1" in out.stderr

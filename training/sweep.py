@@ -1,0 +1,331 @@
+"""A sweep: a grid of lisan-train runs (environments x presets x seeds x any other flag) run on Ray.
+
+A grid is plain data (a TOML or JSON file, or `lisan-sweep` flags):
+
+    envs = ["hopper"]                          # short names or Gymnasium ids
+    presets = ["lisan", "popsan", "dan"]
+    seeds = "0-9"                              # or a list [0, 1]
+    [flags]                                    # lisan-train flags of every trial (name without --)
+    steps = 300000
+    actor-lr = 1e-4
+    [axes]                                     # more grid axes: a lisan-train flag and its values
+    coding = ["pop-det", "pop-poisson"]
+    [preset_flags.dan]                         # flags for one preset, over [flags]
+    actor-lr = 1e-3
+
+Each trial is one lisan-train run directory, SWEEP/<env>/<model>/s<seed>, where <model> is the preset
+followed by its axis values (`popsan,coding=pop-poisson`); the trial's `status.json` says where it
+is (pending, running, done, failed) and is rewritten atomically as it trains. The sweep directory's
+`sweep.json` holds the grid and its trials, so that a sweep started again in the same directory
+continues it: finished trials are skipped, interrupted ones resume from their resume.pt.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lisan_deploy.atomic import write_text_atomic
+from lisan_deploy.errors import LisanError, shorten
+
+SWEEP_FILE = "sweep.json"
+STATUS_FILE = "status.json"
+# The sweep owns these: each trial's environment, preset, seed and directory come from the grid.
+RESERVED = {"env", "preset", "seed", "out", "resume", "quiet", "init", "fixed-point", "fine-tune", "critic-warmup"}
+STATUS_EVERY_S = 5.0
+
+
+def parse_seeds(value) -> list[int]:
+    """`"0-9"`, `"0,3,5"`, an int or a list of ints: distinct non-negative seeds, in order."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        seeds = [value]
+    elif isinstance(value, str):
+        seeds = []
+        for part in value.replace(" ", "").split(","):
+            lo, dash, hi = part.partition("-")
+            if not lo.isdigit() or (dash and not hi.isdigit()):
+                raise LisanError(f"seeds {value!r}: write a range 0-9, a list 0,3,5 or a JSON list")
+            seeds += list(range(int(lo), int(hi) + 1)) if dash else [int(lo)]
+    elif isinstance(value, list) and all(isinstance(s, int) and not isinstance(s, bool) for s in value):
+        seeds = list(value)
+    else:
+        raise LisanError(f"seeds {value!r}: write a range 0-9, a list 0,3,5 or a JSON list")
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise LisanError(f"seeds {value!r}: need at least one seed, none negative, none repeated")
+    return seeds
+
+
+def flag_argv(flag: str, value) -> list[str]:
+    """`actor-lr`, 1e-4 -> ["--actor-lr", "0.0001"]; true -> ["--flag"]; a list -> several values."""
+    if value is True:
+        return ["--" + flag]
+    if value is False or value is None:
+        return []
+    values = value if isinstance(value, list) else [value]
+    return ["--" + flag, *(str(v) for v in values)]
+
+
+def value_label(value) -> str:
+    return "x".join(str(v) for v in value) if isinstance(value, list) else str(value)
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One lisan-train run of the grid."""
+
+    env: str
+    preset: str
+    seed: int
+    axes: tuple[tuple[str, object], ...]  # (flag, value) of the grid's extra axes, in the grid's order
+    argv: tuple[str, ...]  # the lisan-train flags of this trial besides env, preset, seed, out
+
+    @property
+    def model(self) -> str:
+        """The preset and its axis values: what Table 2 calls a model."""
+        return ",".join([self.preset, *(f"{flag}={value_label(v)}" for flag, v in self.axes)])
+
+    @property
+    def name(self) -> str:
+        return f"{self.env}/{self.model}/s{self.seed}"
+
+    def train_argv(self, run_dir: Path) -> list[str]:
+        return ["--env", self.env, "--preset", self.preset, "--seed", str(self.seed), "--out", str(run_dir),
+                *self.argv, "--quiet"]
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "env": self.env, "preset": self.preset, "seed": self.seed, "model": self.model,
+                "axes": [[flag, v] for flag, v in self.axes], "argv": list(self.argv)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Trial":
+        return cls(d["env"], d["preset"], int(d["seed"]), tuple((f, v) for f, v in d["axes"]), tuple(d["argv"]))
+
+
+@dataclass
+class Grid:
+    envs: list[str]
+    presets: list[str]
+    seeds: list[int]
+    flags: dict = field(default_factory=dict)
+    axes: dict = field(default_factory=dict)
+    preset_flags: dict = field(default_factory=dict)
+
+    KEYS = ("envs", "presets", "seeds", "flags", "axes", "preset_flags")
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "grid") -> "Grid":
+        unknown = sorted(set(d) - set(cls.KEYS))
+        if unknown:
+            raise LisanError(f"{where}: unknown key {unknown[0]!r} (a grid has {', '.join(cls.KEYS)})")
+        missing = [k for k in ("envs", "presets", "seeds") if not d.get(k)]
+        if missing:
+            raise LisanError(f"{where}: no {missing[0]} given")
+        as_list = lambda v: v if isinstance(v, list) else [v]  # noqa: E731
+        grid = cls([str(e) for e in as_list(d["envs"])], [str(p) for p in as_list(d["presets"])],
+                   parse_seeds(d["seeds"]), dict(d.get("flags", {})), dict(d.get("axes", {})),
+                   {k: dict(v) for k, v in d.get("preset_flags", {}).items()})
+        for what, names in (("environment", grid.envs), ("preset", grid.presets)):
+            if len(set(names)) != len(names):
+                raise LisanError(f"{where}: a {what} is listed twice")
+        for flag, values in grid.axes.items():
+            if not isinstance(values, list) or not values:
+                raise LisanError(f"{where}: axis {flag!r} needs a list of values")
+        for flags in (grid.flags, grid.axes, *grid.preset_flags.values()):
+            for flag in flags:
+                name = flag.lstrip("-")
+                if name in RESERVED:
+                    raise LisanError(f"{where}: --{name} is set by the sweep for each trial, not by the grid")
+        stray = sorted(set(grid.preset_flags) - set(grid.presets))
+        if stray:
+            raise LisanError(f"{where}: preset_flags for {stray[0]!r}, which is not among the presets")
+        return grid
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "Grid":
+        path = Path(path)
+        text = path.read_text()
+        try:
+            d = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+            raise LisanError(f"{path}: not a readable grid ({shorten(str(exc), 120)})") from None
+        return cls.from_dict(d, str(path))
+
+    def to_dict(self) -> dict:
+        return {"envs": self.envs, "presets": self.presets, "seeds": self.seeds, "flags": self.flags,
+                "axes": self.axes, "preset_flags": self.preset_flags}
+
+    def trials(self) -> list[Trial]:
+        axis_flags = [f.lstrip("-") for f in self.axes]
+        out = []
+        for env, preset in itertools.product(self.envs, self.presets):
+            fixed = dict(self.flags, **self.preset_flags.get(preset, {}))
+            for values in itertools.product(*self.axes.values()):
+                flags = {k.lstrip("-"): v for k, v in fixed.items()}
+                flags.update(zip(axis_flags, values))
+                argv = tuple(a for flag, v in flags.items() for a in flag_argv(flag, v))
+                for seed in self.seeds:
+                    out.append(Trial(env, preset, seed, tuple(zip(axis_flags, values)), argv))
+        return out
+
+
+class _RaisingParser(argparse.ArgumentParser):
+    """lisan-train's parser, reporting a bad flag as a LisanError instead of exiting."""
+
+    def error(self, message: str):
+        raise LisanError(message)
+
+
+def trial_args(trial: Trial, run_dir: Path) -> tuple[argparse.Namespace, list[str]]:
+    from .cli import build_parser
+
+    argv = trial.train_argv(run_dir)
+    parser = build_parser()
+    parser.__class__ = _RaisingParser
+    try:
+        return parser.parse_args(argv), argv
+    except LisanError as exc:
+        raise LisanError(f"trial {trial.name}: {exc}") from None
+
+
+def check_trials(trials: list[Trial], sweep_dir: Path) -> None:
+    """Refuse the grid before anything runs: every trial's flags parse and its configuration is valid
+    (presets, environments, every value checked as lisan-train checks it)."""
+    from .cli import run_config
+
+    for trial in trials:
+        args, argv = trial_args(trial, sweep_dir / trial.name)
+        try:
+            run_config(args, argv)
+        except LisanError as exc:
+            raise LisanError(f"trial {trial.name}: {exc}") from None
+
+
+# -- the sweep directory -----------------------------------------------------------------------------
+def open_sweep(sweep_dir: Path, grid: Grid | None, extend: bool) -> tuple[Grid, list[Trial]]:
+    """The sweep's grid and trials: a new one, the one already in `sweep_dir` (grid None or equal), or,
+    with `extend`, the union of both. A different grid without `extend` is refused."""
+    path = sweep_dir / SWEEP_FILE
+    stored = None
+    if path.exists():
+        try:
+            d = json.loads(path.read_text())
+            if d.get("format") != "lisan-sweep":
+                raise ValueError("not a lisan-sweep file")
+            stored = [Trial.from_dict(t) for t in d["trials"]], Grid.from_dict(d["grid"], str(path))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise LisanError(f"{path}: not a readable sweep ({shorten(str(exc), 100)})") from None
+    elif sweep_dir.exists() and any(sweep_dir.iterdir()):
+        raise LisanError(f"{sweep_dir} is not empty and holds no sweep ({SWEEP_FILE}): give another directory")
+    if grid is None:
+        if stored is None:
+            raise LisanError(f"{sweep_dir} holds no sweep yet: give a grid (--grid FILE, or --env/--preset/--seeds)")
+        return stored[1], stored[0]
+    trials = grid.trials()
+    if stored is not None:
+        old_trials, old_grid = stored
+        old = {t.name: t for t in old_trials}
+        changed = [t.name for t in trials if t.name in old and old[t.name] != t]
+        if changed:
+            raise LisanError(f"{sweep_dir}: trial {changed[0]} exists with other flags; a sweep's trials keep "
+                             "their configuration (start another sweep directory)")
+        added = [t for t in trials if t.name not in old]
+        missing = [name for name in old if name not in {t.name for t in trials}]
+        if (added or missing) and not extend:
+            what = f"adds {added[0].name}" if added else f"lacks {missing[0]}"
+            raise LisanError(f"{sweep_dir} holds a sweep of another grid (this one {what}): --extend adds this "
+                             "grid's trials to it, or give another directory")
+        trials = old_trials + added
+        grid = merge_grids(old_grid, grid)
+    return grid, trials
+
+
+def merge_grids(a: Grid, b: Grid) -> Grid:
+    union = lambda x, y: x + [v for v in y if v not in x]  # noqa: E731
+    return Grid(union(a.envs, b.envs), union(a.presets, b.presets), union(a.seeds, b.seeds), dict(a.flags),
+                {k: union(a.axes.get(k, []), b.axes.get(k, [])) for k in {**a.axes, **b.axes}},
+                {**b.preset_flags, **a.preset_flags})
+
+
+def save_sweep(sweep_dir: Path, grid: Grid, trials: list[Trial]) -> None:
+    from lisan_deploy.atomic import make_folder
+
+    make_folder(sweep_dir)
+    write_text_atomic(sweep_dir / SWEEP_FILE, json.dumps(
+        {"format": "lisan-sweep", "version": 1, "grid": grid.to_dict(), "trials": [t.to_dict() for t in trials]},
+        indent=2) + "\n")
+
+
+def read_status(run_dir: Path) -> dict:
+    try:
+        return json.loads((run_dir / STATUS_FILE).read_text())
+    except (OSError, ValueError):
+        return {"state": "pending"}
+
+
+def write_status(run_dir: Path, **status) -> None:
+    write_text_atomic(run_dir / STATUS_FILE, json.dumps(dict(status, time=time.time())) + "\n")
+
+
+# -- one trial (runs in a Ray worker) ----------------------------------------------------------------
+class StatusWriter:
+    """The trainer's observer: the trial's status.json, at most every few seconds and after evaluations."""
+
+    def __init__(self, run_dir: Path, start_step: int):
+        self.run_dir, self.start_step = run_dir, start_step
+        self.started = time.perf_counter()
+        self.last_write = -float("inf")
+        self.evaluations = -1
+
+    def __call__(self, trainer) -> None:
+        now = time.perf_counter()
+        if now - self.last_write < STATUS_EVERY_S and len(trainer.history) == self.evaluations:
+            return
+        self.last_write, self.evaluations = now, len(trainer.history)
+        self.write(trainer, "running")
+
+    def write(self, trainer, state: str, **extra) -> None:
+        history = trainer.history
+        rate = (trainer.step - self.start_step) / max(time.perf_counter() - self.started, 1e-9)
+        write_status(self.run_dir, state=state, step=trainer.step, total=trainer.run.loop.total_steps,
+                     last=history[-1]["eval_return"] if history else None,
+                     best=max(h["eval_return"] for h in history) if history else None,
+                     steps_per_s=round(rate, 1), started_at=self.start_step, **extra)
+
+
+def finished_step(run_dir: Path) -> int | None:
+    """The final step of a run whose last evaluation is written (latest.pt at its total), else None."""
+    from .checkpoint import load_torch_file
+
+    total = json.loads((run_dir / "run.json").read_text())["loop"]["total_steps"]
+    if not (run_dir / "latest.pt").exists():
+        return None
+    step = int(load_torch_file(run_dir / "latest.pt").get("step", 0))
+    return step if step >= total else None
+
+
+def run_trial(trial_dict: dict, run_dir: str) -> dict:
+    """Train one trial to its end: a new run, or the run already in `run_dir` resumed."""
+    from .train import resume_run
+
+    trial, run_dir = Trial.from_dict(trial_dict), Path(run_dir)
+    if (run_dir / "run.json").exists():
+        if finished_step(run_dir) is not None:  # killed between its last evaluation and its status
+            write_status(run_dir, state="done", step=finished_step(run_dir))
+            return read_status(run_dir)
+        trainer = resume_run(run_dir)
+    else:
+        from .cli import prepare
+
+        args, argv = trial_args(trial, run_dir)
+        trainer = prepare(args, argv)
+    status = StatusWriter(run_dir, trainer.step)
+    trainer.observer = status
+    status.write(trainer, "running")
+    trainer.train(progress=False)
+    status.write(trainer, "done")
+    return read_status(run_dir)

@@ -1,0 +1,212 @@
+"""`lisan-sweep`: run a grid of lisan-train trials on Ray, and continue it when started again."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from lisan_deploy.cli import HelpFormatter, add_version, count, examples, real, run_main
+from lisan_deploy.errors import LisanError, shorten
+
+from .sweep import Grid, Trial, check_trials, open_sweep, parse_seeds, read_status, save_sweep, write_status
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lisan-sweep",
+        description="Train a grid of lisan-train runs (environments x presets x seeds x any other flag) on Ray: "
+                    "one trial per core of a local Ray by default, or on an existing Ray cluster. Each trial is a "
+                    "lisan-train run directory SWEEP_DIR/<env>/<model>/s<seed>. Started again on the same "
+                    "directory, the sweep skips finished trials and resumes interrupted ones from resume.pt.",
+        epilog=examples(
+            "lisan-sweep runs/table2 --env hopper --preset lisan popsan dan --seeds 0-1 --set steps=300000",
+            "lisan-sweep runs/codings --env hopper --preset lisan --seeds 0-4 --axis coding=pop-det,pop-poisson",
+            "lisan-sweep runs/table2 --grid examples/sweeps/table2-hopper.toml",
+            "lisan-sweep runs/table2                       # continue the sweep stored there",
+            "lisan-report runs/table2                      # Table 2 and the figures"),
+        formatter_class=HelpFormatter)
+    add_version(p)
+    p.add_argument("sweep_dir", help="the sweep's directory (holds sweep.json and one run directory per trial)")
+    p.add_argument("--grid", metavar="FILE", help="the grid as a TOML or JSON file (see training/sweep.py); the "
+                                                  "flags below extend or override it")
+    p.add_argument("--env", nargs="+", default=None, help="environments (short names or Gymnasium ids)")
+    p.add_argument("--preset", nargs="+", default=None, help="actor presets")
+    p.add_argument("--seeds", default=None, help="seeds: a range 0-9 or a list 0,3,5")
+    p.add_argument("--set", action="append", default=[], metavar="FLAG=VALUE",
+                   help="a lisan-train flag for every trial (steps=300000, actor-lr=1e-4, hidden=64 64, "
+                        "no-obs-norm=true); repeatable")
+    p.add_argument("--axis", action="append", default=[], metavar="FLAG=V1,V2",
+                   help="another grid axis: a lisan-train flag and its comma-separated values; repeatable")
+    p.add_argument("--extend", action="store_true",
+                   help="add this grid's trials to the sweep already in SWEEP_DIR (otherwise a different grid "
+                        "is refused)")
+    p.add_argument("--address", default=None,
+                   help="an existing Ray cluster (ray://host:10001 or auto); SWEEP_DIR must be a path every node "
+                        "sees, with lisan-deploy installed on each. Default: a local Ray on this machine")
+    p.add_argument("--cpus", type=count(1), default=None,
+                   help="local Ray: CPUs it may use (default: all of this machine's)")
+    p.add_argument("--cpus-per-trial", type=count(1), default=1,
+                   help="CPUs each trial reserves (and its torch threads, unless the grid sets threads)")
+    p.add_argument("--refresh", type=real(0.1), default=None,
+                   help="seconds between progress tables (default 5 on a terminal, 60 otherwise)")
+    p.add_argument("--quiet", action="store_true", help="no progress table; only the final summary")
+    return p
+
+
+def value_of(text: str):
+    """A --set/--axis value as the grid file would hold it: int, float, bool, list (spaces) or string."""
+    if " " in text.strip():
+        return [value_of(t) for t in text.split()]
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def split_assignment(text: str, flag: str) -> tuple[str, str]:
+    name, eq, value = text.partition("=")
+    if not eq or not name.strip():
+        raise LisanError(f"{flag} {text!r}: write FLAG=VALUE (a lisan-train flag without its --)")
+    return name.strip().lstrip("-"), value
+
+
+def grid_from_args(args) -> Grid | None:
+    d: dict = {}
+    if args.grid:
+        d = Grid.from_file(args.grid).to_dict()
+    for key, value in (("envs", args.env), ("presets", args.preset), ("seeds", args.seeds)):
+        if value is not None:
+            d[key] = parse_seeds(value) if key == "seeds" else value
+    for text in args.set:
+        name, value = split_assignment(text, "--set")
+        d.setdefault("flags", {})[name] = value_of(value)
+    for text in args.axis:
+        name, values = split_assignment(text, "--axis")
+        d.setdefault("axes", {})[name] = [value_of(v) for v in values.split(",")]
+    if not d:
+        return None
+    d.setdefault("flags", {}).setdefault("threads", args.cpus_per_trial)
+    return Grid.from_dict(d, args.grid or "the grid")
+
+
+# -- the progress table ------------------------------------------------------------------------------
+def fmt(value, spec: str) -> str:
+    return "" if value is None else format(value, spec)
+
+
+def progress_table(trials: list[Trial], sweep_dir: Path) -> str:
+    width = max(len(t.name) for t in trials)
+    lines = [f"{'trial':<{width}}  {'state':<8} {'step':>9} {'of':>9} {'last eval':>10} {'best eval':>10} {'steps/s':>8}"]
+    for t in trials:
+        s = read_status(sweep_dir / t.name)
+        lines.append(f"{t.name:<{width}}  {s['state']:<8} {fmt(s.get('step'), 'd'):>9} {fmt(s.get('total'), 'd'):>9} "
+                     f"{fmt(s.get('last'), '.1f'):>10} {fmt(s.get('best'), '.1f'):>10} "
+                     f"{fmt(s.get('steps_per_s'), '.1f'):>8}")
+    return "\n".join(lines)
+
+
+class Display:
+    """The table redrawn in place on a terminal, printed anew elsewhere (a log file)."""
+
+    def __init__(self, quiet: bool, refresh: float | None):
+        self.tty = sys.stderr.isatty()
+        self.quiet = quiet
+        self.refresh = refresh if refresh is not None else (5.0 if self.tty else 60.0)
+        self.lines = 0
+        self.shown = -float("inf")
+
+    def show(self, table: str, force: bool = False) -> None:
+        if self.quiet or (not force and time.monotonic() - self.shown < self.refresh):
+            return
+        self.shown = time.monotonic()
+        if self.tty and self.lines:
+            sys.stderr.write(f"\x1b[{self.lines}F\x1b[J")  # back to the table's first line, clear below
+        sys.stderr.write(table + "\n" + ("" if self.tty else "\n"))
+        sys.stderr.flush()
+        self.lines = table.count("\n") + 1
+
+
+# -- running -----------------------------------------------------------------------------------------
+def start_ray(args):
+    try:
+        import ray
+    except ImportError:
+        raise LisanError("lisan-sweep needs Ray: pip install 'lisan-deploy[sweep]'") from None
+    os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+    kwargs = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    if args.address:
+        ray.init(address=args.address, **kwargs)
+    else:
+        # A small object store: the trials exchange only their summaries.
+        ray.init(num_cpus=args.cpus or os.cpu_count(), object_store_memory=100 * 2**20, **kwargs)
+    return ray
+
+
+def failure_line(exc: BaseException) -> str:
+    """One line for a trial that raised: the trial's own exception where Ray wraps it."""
+    cause = getattr(exc, "cause", None) or exc
+    text = (str(cause).strip().splitlines() or [""])[0]
+    return shorten(f"{type(cause).__name__}: {text}", 200)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    sweep_dir = Path(args.sweep_dir)
+    grid = grid_from_args(args)
+    grid, trials = open_sweep(sweep_dir, grid, args.extend)
+    check_trials(trials, sweep_dir)
+    save_sweep(sweep_dir, grid, trials)
+    pending = [t for t in trials if read_status(sweep_dir / t.name)["state"] != "done"]
+    print(f"lisan-sweep: {len(trials)} trials in {sweep_dir}: {len(trials) - len(pending)} done, "
+          f"{len(pending)} to run", file=sys.stderr)
+    display = Display(args.quiet, args.refresh)
+    failures: dict[str, str] = {}
+    if pending:
+        ray = start_ray(args)
+        from .sweep import run_trial
+
+        remote = ray.remote(num_cpus=args.cpus_per_trial, max_retries=0)(run_trial)
+        refs = {remote.remote(t.to_dict(), str(sweep_dir / t.name)): t for t in pending}
+        try:
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
+                for ref in done:
+                    trial = refs.pop(ref)
+                    try:
+                        ray.get(ref)
+                    except Exception as exc:  # one trial's failure stops no other
+                        failures[trial.name] = failure_line(exc)
+                        status = dict(read_status(sweep_dir / trial.name), state="failed", error=failures[trial.name])
+                        try:
+                            write_status(sweep_dir / trial.name, **status)
+                        except (OSError, LisanError):  # its directory is what failed
+                            pass
+                display.show(progress_table(trials, sweep_dir), force=bool(done))
+        except KeyboardInterrupt:
+            ray.shutdown()
+            print(f"lisan-sweep: interrupted; start it again (lisan-sweep {sweep_dir}) to resume", file=sys.stderr)
+            return 130
+        ray.shutdown()
+    elif not args.quiet:
+        display.show(progress_table(trials, sweep_dir), force=True)
+    ok = len(trials) - len(failures)
+    print(f"lisan-sweep: {ok} of {len(trials)} trials done in {sweep_dir}", file=sys.stderr)
+    for name, line in failures.items():
+        print(f"  failed: {name}: {line}", file=sys.stderr)
+    return 1 if failures else 0
+
+
+def entry() -> int:
+    return run_main("lisan-sweep", main)
+
+
+if __name__ == "__main__":
+    sys.exit(entry())
