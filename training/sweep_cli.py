@@ -165,6 +165,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     check_trials(trials, sweep_dir)
     save_sweep(sweep_dir, grid, trials)
     pending = [t for t in trials if read_status(sweep_dir / t.name)["state"] != "done"]
+    # Seed by seed: a sweep cut short has every model at its first seeds rather than some at all of theirs.
+    seed_rank = {s: i for i, s in enumerate(grid.seeds)}
+    pending.sort(key=lambda t: seed_rank.get(t.seed, len(seed_rank)))
     print(f"lisan-sweep: {len(trials)} trials in {sweep_dir}: {len(trials) - len(pending)} done, "
           f"{len(pending)} to run", file=sys.stderr)
     display = Display(args.quiet, args.refresh)

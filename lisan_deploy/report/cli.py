@@ -1,0 +1,93 @@
+"""`lisan-report`: Table 2 (Markdown and CSV) and the paper's figures from a lisan-sweep directory."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from lisan_deploy.atomic import make_folder, write_text_atomic
+from lisan_deploy.cli import HelpFormatter, add_version, examples, run_main
+from lisan_deploy.errors import LisanError
+
+MARKER = ".lisan-report"  # a folder holding it is a report's: its files are rewritten without --force
+OUTPUTS = ("table2.md", "table2.csv", "curves.png", "codings.png", "neurons.png")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lisan-report",
+        description="Report a lisan-sweep: Table 2 as the LISAN paper defines it (per model and environment, the "
+                    "maximum over evaluations of the return averaged over seeds; and each seed's best, mean +- std) "
+                    "as Markdown and CSV, learning curves with a std band per environment (Fig. 4), the input "
+                    "codings where the grid has a coding axis (Fig. 5), and Fig. 2 (LIF against LISN dynamics). "
+                    "Reports a sweep still running over the steps all its seeds have reached.",
+        epilog=examples("lisan-report runs/table2                  # into runs/table2/report/",
+                        "lisan-report runs/table2 --out docs/table2",
+                        "lisan-report --neurons fig2.png           # Fig. 2 alone: no sweep needed"),
+        formatter_class=HelpFormatter)
+    add_version(p)
+    p.add_argument("sweep_dir", nargs="?", help="a lisan-sweep directory")
+    p.add_argument("--out", default=None, help="folder for the report (default SWEEP_DIR/report)")
+    p.add_argument("--neurons", metavar="PNG", default=None, help="write Fig. 2 to PNG (with or without a sweep)")
+    p.add_argument("--force", action="store_true", help="replace report files in an --out folder made by hand")
+    p.add_argument("--quiet", action="store_true", help="print nothing (the files are still written)")
+    return p
+
+
+def check_out(out: Path, force: bool) -> None:
+    """Rewrite a report folder's own files; in any other folder, refuse to replace a file without --force."""
+    if (out / MARKER).exists() or force:
+        return
+    clash = [name for name in OUTPUTS if (out / name).exists()]
+    if clash:
+        raise LisanError(f"{out / clash[0]} exists and {out} is not a lisan-report folder: --force replaces it")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from .figures import codings_figure, curves_figure, neuron_figure
+
+    if args.sweep_dir is None and args.neurons is None:
+        raise LisanError("give a sweep directory, or --neurons PNG for Fig. 2 alone")
+    if args.neurons is not None:
+        if Path(args.neurons).exists() and not args.force:
+            raise LisanError(f"{args.neurons} exists: --force replaces it")
+        neuron_figure(args.neurons)
+    if args.sweep_dir is None:
+        return 0
+    from .results import read_sweep, table2, table2_csv, table2_markdown
+
+    groups, missing = read_sweep(args.sweep_dir)
+    if not groups:
+        raise LisanError(f"{args.sweep_dir}: no trial has an evaluation yet ({len(missing)} trials)")
+    out = Path(args.out) if args.out else Path(args.sweep_dir) / "report"
+    check_out(out, args.force)
+    make_folder(out)
+    write_text_atomic(out / MARKER, "lisan-report writes this folder's files\n")
+    rows = table2(groups)
+    markdown = table2_markdown(rows)
+    write_text_atomic(out / "table2.md", markdown)
+    write_text_atomic(out / "table2.csv", table2_csv(rows))
+    curves_figure(groups, out / "curves.png", "Learning curves")
+    written = ["table2.md", "table2.csv", "curves.png"]
+    if codings_figure(groups, out / "codings.png"):
+        written.append("codings.png")
+    if args.neurons is None:
+        neuron_figure(out / "neurons.png")
+        written.append("neurons.png")
+    if not args.quiet:
+        print(markdown)
+        if missing:
+            print(f"not yet evaluated ({len(missing)}): {', '.join(missing)}")
+        print(f"wrote {', '.join(written)} in {out}")
+    return 0
+
+
+def entry() -> int:
+    return run_main("lisan-report", main)
+
+
+if __name__ == "__main__":
+    sys.exit(entry())

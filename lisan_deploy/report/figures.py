@@ -1,0 +1,139 @@
+"""The paper's figures from a sweep (Fig. 4: learning curves; Fig. 5: input codings) and Fig. 2, the
+dynamics of LIF against LISN neurons, which needs no training.
+
+Fig. 2 runs the equations of training/neurons.py (the ones the actors train with) over a long input,
+with no reset between actions, for a sinusoidal drive:
+
+    I(t) = a I(t-1) + x(t)
+    LIF  (hard reset):          V(t) = b V(t-1) (1 - O(t-1)) + I(t)
+    LISN (soft reset, lateral): V(t) = b (V(t-1) - Vth O(t-1)) + I(t) + sum_j W_N[i, j] O_j(t-1)
+    O(t) = [V(t) > Vth]
+
+with four neighbouring LISN neurons coupled by W_N ~ N(0, 0.05) (zero diagonal), as in the paper.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lisan_deploy.fixedpoint.reset import Reset
+from lisan_deploy.plotting import pyplot, save_figure
+
+from .results import Group
+
+
+def simulate(drive: np.ndarray, lateral: np.ndarray | None, reset: Reset, current_decay: float = 0.5,
+             voltage_decay: float = 0.5, threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Spikes and voltages (T, N) of N neurons under the input `drive` (T, N), in the operation order of
+    training/neurons.py (its Python loops), so that float64 results agree with it bit for bit."""
+    T, N = drive.shape
+    spikes, volts = np.zeros((T, N)), np.zeros((T, N))
+    current = drive[0].copy()
+    volts[0] = current
+    spikes[0] = volts[0] > threshold
+    for t in range(1, T):
+        current = current * current_decay + drive[t]
+        if reset.zeroes_voltage:
+            v = volts[t - 1] * voltage_decay * (1.0 - spikes[t - 1]) + current
+        else:
+            v = (volts[t - 1] - threshold * spikes[t - 1]) * voltage_decay + current
+        if lateral is not None:
+            v = v + spikes[t - 1] @ lateral.T
+        volts[t] = v
+        spikes[t] = v > threshold
+    return spikes, volts
+
+
+def fig2_inputs(steps: int = 200, neurons: int = 4, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The sinusoidal drive (the same for every neuron) and W_N ~ N(0, 0.05) with a zero diagonal."""
+    t = np.arange(steps)
+    drive = 0.15 + 0.15 * np.sin(2 * np.pi * t / 50.0)
+    lateral = np.random.default_rng(seed).normal(0.0, 0.05, (neurons, neurons))
+    np.fill_diagonal(lateral, 0.0)
+    return np.repeat(drive[:, None], neurons, axis=1), lateral
+
+
+def neuron_figure(path: str | Path, steps: int = 200, seed: int = 0) -> None:
+    drive, lateral = fig2_inputs(steps, seed=seed)
+    lif_spikes, lif_volts = simulate(drive[:, :1], None, Reset.HARD)
+    lisn_spikes, lisn_volts = simulate(drive, lateral, Reset.SOFT)
+    plt = pyplot()
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, gridspec_kw={"height_ratios": [1, 2, 3]})
+    t = np.arange(steps)
+    axes[0].plot(t, drive[:, 0], color="k")
+    axes[0].set_ylabel("input x(t)")
+    axes[0].set_title("Fig. 2: LIF (hard reset) against LISN (soft reset, lateral W_N ~ N(0, 0.05)); "
+                      "a = b = 0.5, Vth = 0.5", fontsize=9)
+    axes[1].plot(t, lif_volts[:, 0], label="LIF membrane voltage")
+    axes[1].axhline(0.5, color="gray", ls="--", lw=0.8, label="threshold Vth")
+    axes[1].plot(t[lif_spikes[:, 0] > 0], np.full(int(lif_spikes[:, 0].sum()), 1.1), "|", color="C3", ms=8,
+                 label="LIF spikes")
+    axes[1].set_ylabel("voltage V(t)")
+    axes[1].legend(fontsize=7, loc="upper right")
+    for i in range(lisn_volts.shape[1]):
+        offset = 1.5 * i
+        axes[2].plot(t, lisn_volts[:, i] + offset, lw=0.9, color=f"C{i}")
+        fired = lisn_spikes[:, i] > 0
+        axes[2].plot(t[fired], np.full(int(fired.sum()), offset + 1.05), "|", color=f"C{i}", ms=6)
+        axes[2].axhline(offset + 0.5, color="gray", ls="--", lw=0.6)
+    axes[2].set_yticks([1.5 * i for i in range(lisn_volts.shape[1])],
+                       [f"LISN {i + 1}" for i in range(lisn_volts.shape[1])])
+    axes[2].set_ylabel("voltage V(t) (offset per neuron), spikes |")
+    axes[2].set_xlabel("timestep t")
+    save_figure(fig, path)
+
+
+def _band(ax, group: Group, label: str, color) -> None:
+    steps, table = group.common()
+    mean, std = table.mean(axis=0), table.std(axis=0)
+    ax.plot(steps, mean, label=f"{label} ({len(group.curves)} seeds)", color=color, lw=1.2)
+    ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2)
+
+
+def curves_figure(groups: list[Group], path: str | Path, title: str) -> None:
+    """One panel per environment, one curve per model: mean over seeds with a +- std band (Fig. 4)."""
+    envs = list(dict.fromkeys(g.env for g in groups))
+    models = list(dict.fromkeys(g.model for g in groups))
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.8), squeeze=False)
+    for ax, env in zip(axes[0], envs):
+        for g in groups:
+            if g.env == env:
+                _band(ax, g, g.model, f"C{models.index(g.model) % 10}")
+        ax.set_title(f"{title}: {env}", fontsize=9)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("evaluation return (mean over seeds ± std)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    save_figure(fig, path)
+
+
+def coding_groups(groups: list[Group]) -> dict[tuple[str, str], list[Group]]:
+    """(env, model without its coding) -> the groups that differ only in the coding axis."""
+    by = {}
+    for g in groups:
+        if "coding" in g.axes:
+            rest = ",".join([g.preset, *(f"{k}={v}" for k, v in g.axes.items() if k != "coding")])
+            by.setdefault((g.env, rest), []).append(g)
+    return {k: v for k, v in by.items() if len(v) > 1}
+
+
+def codings_figure(groups: list[Group], path: str | Path) -> bool:
+    """Fig. 5: for each environment and model with a coding axis, one curve per input coding."""
+    panels = coding_groups(groups)
+    if not panels:
+        return False
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.8), squeeze=False)
+    for ax, ((env, rest), members) in zip(axes[0], panels.items()):
+        for i, g in enumerate(members):
+            _band(ax, g, f"coding {g.axes['coding']}", f"C{i}")
+        ax.set_title(f"Input codings: {rest} on {env}", fontsize=9)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("evaluation return (mean over seeds ± std)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    save_figure(fig, path)
+    return True

@@ -1,0 +1,175 @@
+"""A sweep's learning curves, grouped by model and environment, and Table 2 as the paper defines it.
+
+Table 2 of the LISAN paper: for each model and environment, the maximum over evaluations of the
+evaluation return averaged over seeds. Each evaluation is the mean return of 10 deterministic
+episodes (lisan-train's curve.csv). The average over seeds is taken at the steps every seed has
+reached, so a sweep still running is reported over its common steps (and says which).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lisan_deploy.errors import LisanError
+
+# Table 2 of the paper (maximum average return over 10 seeds, 1M steps), keyed by preset and task.
+PAPER_TABLE2 = {
+    "dan": {"ant": 5038, "halfcheetah": 10588, "walker2d": 4745, "hopper": 3685},
+    "popsan": {"ant": 5736, "halfcheetah": 10899, "walker2d": 5605, "hopper": 3772},
+    "popsan-sr": {"ant": 5799, "halfcheetah": 11295, "walker2d": 5379, "hopper": 3590},
+    "popsan-li": {"ant": 5811, "halfcheetah": 11170, "walker2d": 5816, "hopper": 3675},
+    "lisan": {"ant": 5965, "halfcheetah": 11893, "walker2d": 5901, "hopper": 3781},
+}
+PAPER_TASKS = {"hopper-v5": "hopper", "halfcheetah-v5": "halfcheetah", "walker2d-v5": "walker2d", "ant-v5": "ant"}
+
+
+def task_of(env: str) -> str:
+    """`Hopper-v5` or `hopper` -> `hopper` (the paper's column); anything else as it is."""
+    return PAPER_TASKS.get(env.lower(), env.lower())
+
+
+@dataclass
+class Curve:
+    """One seed's learning curve: evaluation steps and returns (mean over the evaluation's episodes)."""
+
+    seed: int
+    steps: np.ndarray
+    returns: np.ndarray
+
+
+@dataclass
+class Group:
+    """All seeds of one model on one environment."""
+
+    model: str
+    env: str
+    preset: str
+    axes: dict
+    curves: list[Curve]
+
+    def common(self) -> tuple[np.ndarray, np.ndarray]:
+        """The steps every seed has evaluated, and the returns there: (steps,), (seeds, steps)."""
+        steps = self.curves[0].steps
+        for c in self.curves[1:]:
+            steps = np.intersect1d(steps, c.steps)
+        table = np.array([[c.returns[np.searchsorted(c.steps, s)] for s in steps] for c in self.curves])
+        return steps, table.reshape(len(self.curves), len(steps))
+
+    def max_average(self) -> tuple[float, int] | None:
+        """Table 2's figure: max over common steps of the mean over seeds, and the step it is at."""
+        steps, table = self.common()
+        if len(steps) == 0:
+            return None
+        mean = table.mean(axis=0)
+        i = int(np.argmax(mean))
+        return float(mean[i]), int(steps[i])
+
+    def best_per_seed(self) -> np.ndarray:
+        return np.array([c.returns.max() for c in self.curves])
+
+
+def read_curve(path: Path, seed: int) -> Curve | None:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    steps = np.array([int(r["step"]) for r in rows])
+    order = np.argsort(steps, kind="stable")
+    return Curve(seed, steps[order], np.array([float(r["eval_return"]) for r in rows])[order])
+
+
+def read_sweep(sweep_dir: str | Path) -> tuple[list[Group], list[str]]:
+    """The sweep's groups (in the grid's order) and the trials that have no evaluation yet."""
+    sweep_dir = Path(sweep_dir)
+    path = sweep_dir / "sweep.json"
+    try:
+        sweep = json.loads(path.read_text())
+        trials = sweep["trials"] if sweep.get("format") == "lisan-sweep" else None
+    except FileNotFoundError:
+        raise LisanError(f"{sweep_dir} holds no sweep (no sweep.json): run lisan-sweep there first") from None
+    except (ValueError, KeyError, TypeError):
+        trials = None
+    if trials is None:
+        raise LisanError(f"{path}: not a lisan-sweep file")
+    groups: dict[tuple[str, str], Group] = {}
+    missing = []
+    for t in trials:
+        curve_path = sweep_dir / t["name"] / "curve.csv"
+        curve = read_curve(curve_path, int(t["seed"])) if curve_path.exists() else None
+        if curve is None:
+            missing.append(t["name"])
+            continue
+        key = (t["model"], t["env"])
+        if key not in groups:
+            groups[key] = Group(t["model"], t["env"], t["preset"], dict(t["axes"]), [])
+        groups[key].curves.append(curve)
+    return list(groups.values()), missing
+
+
+@dataclass
+class Table2Row:
+    model: str
+    env: str
+    seeds: int
+    max_average: float | None
+    at_step: int | None
+    common_until: int
+    best_mean: float
+    best_std: float  # sample std over seeds (ddof 1); 0 for one seed
+    paper: int | None
+
+
+def table2(groups: list[Group]) -> list[Table2Row]:
+    rows = []
+    for g in groups:
+        best = g.best_per_seed()
+        steps, _ = g.common()
+        ma = g.max_average()
+        rows.append(Table2Row(g.model, g.env, len(g.curves), None if ma is None else ma[0],
+                              None if ma is None else ma[1], int(steps[-1]) if len(steps) else 0,
+                              float(best.mean()), float(best.std(ddof=1)) if len(best) > 1 else 0.0,
+                              PAPER_TABLE2.get(g.model, {}).get(task_of(g.env))))
+    return rows
+
+
+def table2_csv(rows: list[Table2Row]) -> str:
+    lines = ["model,env,seeds,max_average_return,at_step,common_steps_until,best_per_seed_mean,best_per_seed_std,paper"]
+    for r in rows:
+        cells = [r.model, r.env, r.seeds, "" if r.max_average is None else f"{r.max_average:.1f}",
+                 "" if r.at_step is None else r.at_step, r.common_until, f"{r.best_mean:.1f}", f"{r.best_std:.1f}",
+                 "" if r.paper is None else r.paper]
+        lines.append(",".join(str(c) for c in cells))
+    return "\n".join(lines) + "\n"
+
+
+def table2_markdown(rows: list[Table2Row]) -> str:
+    """Two tables, models x environments: the paper's figure, then each seed's best as mean +- std."""
+    models = list(dict.fromkeys(r.model for r in rows))
+    envs = list(dict.fromkeys(r.env for r in rows))
+    cell = {(r.model, r.env): r for r in rows}
+    head = "| model | " + " | ".join(envs) + " |\n|---|" + "---|" * len(envs) + "\n"
+
+    def grid(text) -> str:
+        return head + "".join("| " + m + " | " + " | ".join(text(cell.get((m, e))) for e in envs) + " |\n"
+                              for m in models)
+
+    def paper_figure(r):
+        if r is None or r.max_average is None:
+            return ""
+        paper = "" if r.paper is None else f"; paper {r.paper:,}"
+        return f"{r.max_average:,.1f} ({r.seeds} seeds, at {r.at_step:,}{paper})"
+
+    def best(r):
+        return "" if r is None else f"{r.best_mean:,.1f} ± {r.best_std:,.1f}"
+
+    until = sorted({r.common_until for r in rows})
+    span = f"{until[0]:,}" if len(until) == 1 else f"{until[0]:,}-{until[-1]:,}"
+    return ("Maximum average return (Table 2's definition: the maximum over evaluations of the return averaged "
+            f"over seeds; evaluations up to step {span}, each the mean of the run's evaluation episodes):\n\n"
+            + grid(paper_figure)
+            + "\nEach seed's best evaluation, mean ± std over seeds (sample std):\n\n" + grid(best))

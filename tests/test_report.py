@@ -1,0 +1,110 @@
+"""lisan-report: Table 2 from hand-made curve files against hand-computed values, its files, and Fig. 2's
+neuron simulation against the training code's own recurrence."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from lisan_deploy.errors import LisanError
+from lisan_deploy.fixedpoint.reset import Reset
+from lisan_deploy.report.figures import fig2_inputs, simulate
+from lisan_deploy.report.results import read_sweep, table2, table2_csv, table2_markdown
+
+HEADER = "step,episodes,eval_return,eval_return_std,eval_length,wall_s,steps_per_s,out_never,out_always\n"
+
+
+def make_sweep(root, curves):
+    """curves: {(model, env, seed): [(step, return), ...]}; models may carry a coding axis."""
+    trials = []
+    for (model, env, seed), points in curves.items():
+        preset, *axes = model.split(",")
+        name = f"{env}/{model}/s{seed}"
+        trials.append({"name": name, "env": env, "preset": preset, "seed": seed, "model": model,
+                       "axes": [a.split("=") for a in axes], "argv": []})
+        d = root / name
+        d.mkdir(parents=True)
+        if points is not None:
+            (d / "curve.csv").write_text(HEADER + "".join(f"{s},0,{r},0,0,0,0,,\n" for s, r in points))
+    (root / "sweep.json").write_text(json.dumps({"format": "lisan-sweep", "version": 1, "grid": {}, "trials": trials}))
+
+
+CURVES = {
+    # lisan: seed 0 peaks at 20k, seed 1 at 10k; their average is highest at 20k: (300 + 250) / 2 = 275.
+    ("lisan", "hopper", 0): [(10000, 100.0), (20000, 300.0), (30000, 200.0)],
+    ("lisan", "hopper", 1): [(10000, 280.0), (20000, 250.0), (30000, 150.0)],
+    # popsan: seed 1 has only reached 20k, so the average is over 10k and 20k: max((10+30)/2, (50+20)/2) = 35.
+    ("popsan", "hopper", 0): [(10000, 10.0), (20000, 50.0), (30000, 500.0)],
+    ("popsan", "hopper", 1): [(10000, 30.0), (20000, 20.0)],
+    ("popsan", "hopper", 2): None,  # no evaluation yet
+    ("lisan", "Pendulum-v1", 0): [(1000, -900.0), (2000, -400.0)],
+}
+
+
+def test_table2_is_the_maximum_over_evaluations_of_the_seed_average(tmp_path):
+    make_sweep(tmp_path, CURVES)
+    groups, missing = read_sweep(tmp_path)
+    assert missing == ["hopper/popsan/s2"]
+    rows = {(r.model, r.env): r for r in table2(groups)}
+    lisan = rows["lisan", "hopper"]
+    assert (lisan.max_average, lisan.at_step, lisan.seeds) == (275.0, 20000, 2)
+    assert lisan.best_mean == (300.0 + 280.0) / 2 and lisan.best_std == pytest.approx(np.std([300, 280], ddof=1))
+    assert lisan.paper == 3781
+    popsan = rows["popsan", "hopper"]
+    assert (popsan.max_average, popsan.at_step, popsan.common_until) == (35.0, 20000, 20000)
+    assert popsan.best_mean == (500.0 + 30.0) / 2  # each seed's best over everything it has evaluated
+    pend = rows["lisan", "Pendulum-v1"]
+    assert (pend.max_average, pend.best_std, pend.paper) == (-400.0, 0.0, None)
+    csv_lines = table2_csv(table2(groups)).splitlines()
+    assert csv_lines[1] == "lisan,hopper,2,275.0,20000,30000,290.0,14.1,3781"
+    md = table2_markdown(table2(groups))
+    assert "| lisan | 275.0 (2 seeds, at 20,000; paper 3,781) | -400.0 (1 seeds, at 2,000) |" in md
+    assert "| popsan | 35.0 (2 seeds, at 20,000; paper 3,772) |  |" in md
+
+
+def test_lisan_report_writes_the_table_and_figures(tmp_path):
+    sweep = tmp_path / "sweep"
+    make_sweep(sweep, {**CURVES, ("lisan,coding=pop-poisson", "hopper", 0): [(10000, 5.0)],
+                       ("lisan,coding=pop-det", "hopper", 0): [(10000, 7.0)]})
+    cmd = [sys.executable, "-m", "lisan_deploy.report.cli", str(sweep)]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "275.0" in out.stdout and "not yet evaluated (1): hopper/popsan/s2" in out.stdout
+    report = sweep / "report"
+    for name in ("table2.md", "table2.csv", "curves.png", "codings.png", "neurons.png"):
+        assert (report / name).stat().st_size > 0, name
+    assert subprocess.run(cmd, capture_output=True).returncode == 0  # its own folder: rewritten
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "table2.md").write_text("my notes")
+    refused = subprocess.run(cmd + ["--out", str(other)], capture_output=True, text=True)
+    assert refused.returncode == 2 and "--force" in refused.stderr and (other / "table2.md").read_text() == "my notes"
+    empty = subprocess.run([sys.executable, "-m", "lisan_deploy.report.cli", str(tmp_path)], capture_output=True,
+                           text=True)
+    assert empty.returncode == 2 and "no sweep" in empty.stderr and empty.stderr.count("\n") == 1
+
+
+def test_a_sweep_without_evaluations_is_refused(tmp_path):
+    make_sweep(tmp_path, {("lisan", "hopper", 0): None})
+    from lisan_deploy.report.cli import main
+
+    with pytest.raises(LisanError, match="no trial has an evaluation"):
+        main([str(tmp_path), "--quiet"])
+
+
+@pytest.mark.parametrize("reset", [Reset.HARD, Reset.SOFT])
+@pytest.mark.parametrize("lateral", [False, True])
+def test_fig2_simulation_is_the_training_recurrence(reset, lateral):
+    from lisan_deploy.training.neurons import NeuronParams, run_dynamics_python
+
+    drive, w = fig2_inputs(200)
+    w = w if lateral else None
+    spikes, volts = simulate(drive, w, reset)
+    p = NeuronParams(0.5, 0.5, 0.5, 0.5, reset)
+    ref_s, ref_v = run_dynamics_python(torch.from_numpy(drive)[:, None, :], None if w is None else torch.from_numpy(w), p)
+    assert np.array_equal(spikes, ref_s[:, 0].numpy())
+    assert np.array_equal(volts, ref_v[:, 0].numpy())
+    assert 0 < spikes.mean() < 1  # the drive makes the neurons fire some of the time
