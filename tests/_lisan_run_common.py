@@ -19,7 +19,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 MODULES = {"lisan-run": "lisan_deploy.runtime.cli", "lisan-inspect": "lisan_deploy.runtime.inspect_cli", "lisan-verify": "lisan_deploy.exporters.verify",
            "lisan-export": "lisan_deploy.exporters.cli", "lisan-train": "lisan_deploy.training.cli", "lisan-energy": "lisan_deploy.runtime.energy_cli",
-           "lisan-import": "lisan_deploy.training.import_cli", "lisan-netlist": "lisan_deploy.netlist_cli"}
+           "lisan-import": "lisan_deploy.training.import_cli", "lisan-netlist": "lisan_deploy.netlist_cli",
+           "lisan-sweep": "lisan_deploy.training.sweep_cli", "lisan-report": "lisan_deploy.report.cli"}
 _CACHE: dict = {}
 
 

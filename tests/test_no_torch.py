@@ -39,3 +39,12 @@ def test_lisan_run_without_torch(tmp_path):
         f"assert energy([{str(path)!r}, '--log', {str(tmp_path / 'r.mcap')!r}, '--control-rate', '125', '--json']) == 0\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_lisan_report_without_torch(tmp_path):
+    code = BLOCK_TORCH + (
+        "from lisan_deploy.report.cli import main\n"
+        f"raise SystemExit(main(['--neurons', {str(tmp_path / 'fig2.png')!r}]))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "fig2.png").stat().st_size > 0

@@ -26,8 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
             "lisan-sweep runs/table2 --env hopper --preset lisan popsan dan --seeds 0-1 --set steps=300000",
             "lisan-sweep runs/codings --env hopper --preset lisan --seeds 0-4 --axis coding=pop-det,pop-poisson",
             "lisan-sweep runs/table2 --grid examples/sweeps/table2-hopper.toml",
-            "lisan-sweep runs/table2                       # continue the sweep stored there",
-            "lisan-report runs/table2                      # Table 2 and the figures"),
+            "lisan-sweep runs/table2                       # continue the sweep stored there"),
         formatter_class=HelpFormatter)
     add_version(p)
     p.add_argument("sweep_dir", help="the sweep's directory (holds sweep.json and one run directory per trial)")
