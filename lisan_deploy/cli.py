@@ -180,3 +180,23 @@ def real(minimum: float | None = None, maximum: float | None = None, exclusive_m
 
     parse.__name__ = "number"
     return parse
+
+
+def parse_seeds(value) -> list[int]:
+    """`"0-9"`, `"0,3,5"`, an int or a list of ints: distinct non-negative seeds, in order."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        seeds = [value]
+    elif isinstance(value, str):
+        seeds = []
+        for part in value.replace(" ", "").split(","):
+            lo, dash, hi = part.partition("-")
+            if not lo.isdigit() or (dash and not hi.isdigit()):
+                raise LisanError(f"seeds {value!r}: write a range 0-9 or a list 0,3,5")
+            seeds += list(range(int(lo), int(hi) + 1)) if dash else [int(lo)]
+    elif isinstance(value, list) and all(isinstance(s, int) and not isinstance(s, bool) for s in value):
+        seeds = list(value)
+    else:
+        raise LisanError(f"seeds {value!r}: write a range 0-9 or a list 0,3,5")
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise LisanError(f"seeds {value!r}: give at least one seed, none negative, none repeated")
+    return seeds

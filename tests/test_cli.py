@@ -98,7 +98,7 @@ FLAGS = [
     # TD3
     "--actor-lr", "--critic-lr", "--batch-size", "--gamma", "--tau", "--policy-delay", "--buffer-size",
     "--expl-noise", "--target-noise", "--noise-clip", "--start-steps", "--update-after", "--update-every",
-    "--recipe",
+    "--recipe", "--seeds",
     # fixed-point fine-tuning
     "--fixed-point", "--init", "--fine-tune", "--critic-warmup",
 ]

@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from lisan_deploy.errors import LisanError
-from lisan_deploy.training.sweep import Grid, check_trials, open_sweep, parse_seeds, read_status, save_sweep
+from lisan_deploy.cli import parse_seeds
+from lisan_deploy.training.sweep import Grid, check_trials, open_sweep, read_status, save_sweep
 
 
 def grid(**kw):

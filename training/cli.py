@@ -85,6 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=count(1), default=argparse.SUPPRESS,
                    help=f"total environment steps (default: {DEFAULT_STEPS}; with --resume, the run's own)")
     p.add_argument("--seed", type=seed, default=0, help="random seed of the run")
+    p.add_argument("--seeds", default=None, metavar="SEEDS",
+                   help="train several seeds of this configuration in one process, their networks batched "
+                        "(a range 0-9 or a list 0,3,5): --out is then a group folder holding one run folder "
+                        "s<seed>/ per seed, each as a single run writes it")
     p.add_argument("--eval-every", type=count(1), default=10_000, help="evaluate and checkpoint every N steps")
     p.add_argument("--eval-episodes", type=count(1), default=10, help="episodes per evaluation")
     p.add_argument("--eval-max-steps", type=count(1), default=1000, help="step cap of an evaluation episode")
@@ -132,6 +136,13 @@ def given_flags(argv: Sequence[str] | None) -> set[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     trainer = prepare(args, argv)
+    if hasattr(trainer, "seats"):  # a group of seeds
+        trainer.train(progress=not args.quiet)
+        for seat in trainer.seats:
+            best = max(h["eval_return"] for h in seat.history)
+            print(f"seed {seat.seed}: last evaluation {seat.history[-1]['eval_return']:.1f}, best {best:.1f}")
+        print(f"done: {trainer.step} steps x {len(trainer.seeds)} seeds; files in {trainer.group_dir}")
+        return 0
     history = trainer.train(progress=not args.quiet)
     best = max(h["eval_return"] for h in history)
     print(f"done: {trainer.step} steps, last evaluation {history[-1]['eval_return']:.1f}, best {best:.1f}; "
@@ -143,7 +154,34 @@ def prepare(args: argparse.Namespace, argv: Sequence[str] | None):
     """The Trainer that the parsed command line asks for: resumed, fine-tuning, or a new run."""
     from lisan_deploy.training.train import resume_run, start_run
 
+    from lisan_deploy.cli import parse_seeds
+    from lisan_deploy.training.group import is_group, resume_group, start_group
+
     steps = getattr(args, "steps", None)  # None: not given on the command line
+    if args.resume and args.seeds is not None:
+        if is_group(args.resume):
+            raise LisanError(f"{args.resume} resumes with its own seeds: drop --seeds")
+        raise LisanError(f"{args.resume} is a single-seed run: --seeds cannot join it (resume it alone, or start "
+                         "a group with --seeds and a new --out)")
+    if args.resume and is_group(args.resume):
+        ignored = sorted(given_flags(argv) - RESUME_FLAGS)
+        if ignored:
+            raise LisanError(f"--resume continues the group as it was configured: {', '.join(ignored)} cannot be "
+                             "changed (only --steps and --quiet)")
+        trainer = resume_group(args.resume, total_steps=steps)
+        print(f"resuming the group {args.resume} ({len(trainer.seeds)} seeds) at step {trainer.step}",
+              file=sys.stderr)
+        return trainer
+    if args.seeds is not None:
+        seeds = parse_seeds(args.seeds)
+        if args.fixed_point is not None or args.init is not None:
+            raise LisanError("--seeds trains new runs; fixed-point fine-tuning (--fixed-point, --init) takes one "
+                             "actor at a time")
+        if "--seed" in given_flags(argv):
+            raise LisanError("give either --seed (one run) or --seeds (a group), not both")
+        run = run_config(args, argv)
+        out = args.out or f"runs/{args.preset}-{args.env}-s{seeds[0]}-{seeds[-1]}"
+        return start_group(out, run, seeds)
     if args.resume:
         ignored = sorted(given_flags(argv) - RESUME_FLAGS)
         if ignored:

@@ -53,7 +53,10 @@ class PopulationEncoder(nn.Module):
         return a.reshape(obs.shape[0], self.obs_dim * self.pop)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        a = self.stimulation(obs)
+        return self.code(self.stimulation(obs))
+
+    def code(self, a: torch.Tensor) -> torch.Tensor:
+        """Stimulation A (batch, N) -> the coding's output (T, batch, N)."""
         T = self.timesteps
         if self.coding == "pop":
             return a.unsqueeze(0).expand(T, *a.shape)

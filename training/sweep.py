@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lisan_deploy.atomic import write_text_atomic
+from lisan_deploy.cli import parse_seeds
 from lisan_deploy.errors import LisanError, shorten
 
 SWEEP_FILE = "sweep.json"
@@ -38,26 +39,6 @@ STATUS_FILE = "status.json"
 # The sweep owns these: each trial's environment, preset, seed and directory come from the grid.
 RESERVED = {"env", "preset", "seed", "out", "resume", "quiet", "init", "fixed-point", "fine-tune", "critic-warmup"}
 STATUS_EVERY_S = 5.0
-
-
-def parse_seeds(value) -> list[int]:
-    """`"0-9"`, `"0,3,5"`, an int or a list of ints: distinct non-negative seeds, in order."""
-    if isinstance(value, int) and not isinstance(value, bool):
-        seeds = [value]
-    elif isinstance(value, str):
-        seeds = []
-        for part in value.replace(" ", "").split(","):
-            lo, dash, hi = part.partition("-")
-            if not lo.isdigit() or (dash and not hi.isdigit()):
-                raise LisanError(f"seeds {value!r}: write a range 0-9, a list 0,3,5 or a JSON list")
-            seeds += list(range(int(lo), int(hi) + 1)) if dash else [int(lo)]
-    elif isinstance(value, list) and all(isinstance(s, int) and not isinstance(s, bool) for s in value):
-        seeds = list(value)
-    else:
-        raise LisanError(f"seeds {value!r}: write a range 0-9, a list 0,3,5 or a JSON list")
-    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
-        raise LisanError(f"seeds {value!r}: need at least one seed, none negative, none repeated")
-    return seeds
 
 
 def flag_argv(flag: str, value) -> list[str]:

@@ -12,7 +12,9 @@ from typing import Sequence
 from lisan_deploy.cli import HelpFormatter, add_version, count, examples, real, run_main
 from lisan_deploy.errors import LisanError, shorten
 
-from .sweep import Grid, Trial, check_trials, open_sweep, parse_seeds, read_status, save_sweep, write_status
+from lisan_deploy.cli import parse_seeds
+
+from .sweep import Grid, Trial, check_trials, open_sweep, read_status, save_sweep, write_status
 
 
 def build_parser() -> argparse.ArgumentParser:

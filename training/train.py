@@ -409,6 +409,9 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
         state = load_torch_file(state_path, "training state")
         if state.get("format") != "lisan-train-state":
             raise LisanError(f"{state_path}: not a lisan-deploy training state")
+        if state.get("group"):
+            raise LisanError(f"{run_dir} is one seed of a group trained together: resume the group "
+                             f"(lisan-train --resume {run_dir.parent})")
         try:
             trainer.load_state_dict(state)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:

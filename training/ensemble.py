@@ -1,0 +1,149 @@
+"""K networks of one configuration evaluated as one: the actors and critics of K independent seeds.
+
+Every parameter of the single-seed module gains a leading members axis of size K, and each
+operation runs once for all members: matrix products become batched products (`baddbmm`, one matrix
+per member), elementwise operations and the spiking recurrence run over the members' batches side
+by side (the recurrence takes a (K, N, N) lateral tensor, one W_N per member). Members never mix:
+member k's outputs and gradients depend on member k's parameters and inputs alone, so K seeds
+trained together are K independent learners that share the fixed cost of each tensor operation.
+
+Layouts: observations and actions (K, B, dim); spikes in the recurrence's layout (T, K * B, N),
+member k owning batch rows [k B, (k + 1) B).
+
+`member(k)` returns member k as the single-seed module (SpikingActor, DeepActor), with copies of its
+tensors: what checkpoints, evaluation and export take.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .actor import build_actor
+from .critic import TwinCritic
+from .neurons import SpikingRecurrence
+
+
+def _key(name: str) -> str:
+    return name.replace(".", "/")  # ParameterDict keys cannot hold dots
+
+
+class EnsembleActor(nn.Module):
+    """K actors of one ActorConfig (spiking or DAN), built from K single actors (their initialisation)."""
+
+    def __init__(self, actors: list[nn.Module]):
+        super().__init__()
+        cfg = actors[0].config
+        self.config, self.members = cfg, len(actors)
+        # Structure, coding and neuron constants only: kept out of the module tree (not a parameter holder).
+        object.__setattr__(self, "template", build_actor(cfg).requires_grad_(False))
+        self.norms = nn.ModuleList(a.obs_norm for a in actors)  # K running statistics, updated one by one
+        params = {n for n, _ in actors[0].named_parameters()}
+        self.p = nn.ParameterDict({_key(n): nn.Parameter(torch.stack([dict(a.named_parameters())[n].detach()
+                                                                       for a in actors]).clone())
+                                   for n in sorted(params)})
+        masks = {n: b for n, b in actors[0].named_buffers() if n.endswith("lateral_mask") and b is not None}
+        for n, b in masks.items():
+            self.register_buffer(_key(n).replace("/", "_"), b.clone())
+
+    def weight(self, name: str) -> torch.Tensor:
+        return self.p[_key(name)]
+
+    # -- members ------------------------------------------------------------------------------------
+    def member(self, k: int) -> nn.Module:
+        actor = build_actor(self.config)
+        state = {n: self.p[_key(n)][k].detach().clone() for n, _ in actor.named_parameters()}
+        state.update({f"obs_norm.{n}": b.clone() for n, b in self.norms[k].named_buffers()})
+        actor.load_state_dict(state, strict=False)
+        return actor
+
+    # -- forward ------------------------------------------------------------------------------------
+    def normalise(self, obs: torch.Tensor) -> torch.Tensor:
+        """(K, B, obs_dim) raw -> normalised by each member's statistics (RunningNorm's arithmetic)."""
+        norm = self.norms[0]
+        if not norm.enabled:
+            return obs
+        from .normalizer import EPS
+
+        mean = torch.stack([n.mean for n in self.norms]).unsqueeze(1).to(obs.dtype)
+        std = torch.sqrt(torch.stack([n.var for n in self.norms]) + EPS).unsqueeze(1).to(obs.dtype)
+        return torch.clamp((obs - mean) / std, -norm.clip, norm.clip)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.policy(self.normalise(obs))
+
+    def policy(self, obs: torch.Tensor) -> torch.Tensor:
+        return self._spiking(obs) if self.config.architecture == "spiking" else self._deep(obs)
+
+    def _deep(self, x: torch.Tensor) -> torch.Tensor:
+        n = len(self.template.net) // 2 + 1
+        for i in range(n):
+            w, b = self.weight(f"net.{2 * i}.weight"), self.weight(f"net.{2 * i}.bias")
+            x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+            if i < n - 1:
+                x = torch.relu(x)
+        return torch.tanh(x) * self.config.act_limit
+
+    def _spiking(self, obs: torch.Tensor) -> torch.Tensor:
+        K, B, _ = obs.shape
+        enc = self.template.encoder
+        mean, std = self.weight("encoder.mean"), self.weight("encoder.std")  # (K, 1, obs_dim, pop)
+        a = torch.exp(-0.5 * (obs.unsqueeze(-1) - mean).pow(2) / std.pow(2))  # (K, B, obs_dim, pop)
+        x = enc.code(a.reshape(K * B, enc.obs_dim * enc.pop))  # (T, K * B, obs_dim * pop)
+        for i, layer in enumerate(self.template.layers):
+            w, b = self.weight(f"layers.{i}.ff.weight"), self.weight(f"layers.{i}.ff.bias")
+            lateral = None
+            if layer.lateral_weight is not None:
+                lateral = self.weight(f"layers.{i}.lateral_weight") * getattr(self, f"layers_{i}_lateral_mask")
+            x = SpikingRecurrence.apply(self._feedforward(x, w, b, K), lateral, layer.params)
+        dec = self.template.decoder
+        T = x.shape[0]
+        rates = (x.sum(0) / T).view(K, B, dec.act_dim, dec.pop)
+        pre = (rates * self.weight("decoder.weight").unsqueeze(1)).sum(-1) + self.weight("decoder.bias").unsqueeze(1)
+        return torch.tanh(pre) * dec.act_limit
+
+    @staticmethod
+    def _feedforward(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, K: int) -> torch.Tensor:
+        """W_k x_k(t) + b_k for every member and timestep: (T, K * B, M) -> (T, K * B, N)."""
+        T, KB, M = x.shape
+        B = KB // K
+        if T > 1 and x.stride(0) == 0:  # a time-constant input (graded coding): once, then expanded
+            out = torch.baddbmm(b.unsqueeze(1), x[0].view(K, B, M), w.transpose(1, 2))
+            return out.reshape(KB, -1).unsqueeze(0).expand(T, KB, -1)
+        by_member = x.view(T, K, B, M).transpose(0, 1).reshape(K, T * B, M)
+        out = torch.baddbmm(b.unsqueeze(1), by_member, w.transpose(1, 2))  # (K, T * B, N)
+        return out.view(K, T, B, -1).transpose(0, 1).reshape(T, KB, -1)
+
+
+class EnsembleCritic(nn.Module):
+    """K twin critics: one TwinCritic of 2K stacked MLPs, member k's two at indices 2k and 2k + 1."""
+
+    def __init__(self, critics: list[TwinCritic]):
+        super().__init__()
+        self.members = len(critics)
+        self.weights = nn.ParameterList(nn.Parameter(torch.cat([c.weights[i].detach() for c in critics]).clone())
+                                        for i in range(len(critics[0].weights)))
+        self.biases = nn.ParameterList(nn.Parameter(torch.cat([c.biases[i].detach() for c in critics]).clone())
+                                       for i in range(len(critics[0].biases)))
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor, only_first: bool = False) -> torch.Tensor:
+        """(K, B, .) inputs -> Q values (K, 2, B), or (K, 1, B) with `only_first` (Q1 alone)."""
+        K, B = obs.shape[:2]
+        x = torch.cat([obs, act], dim=-1)
+        per_member = 1 if only_first else 2
+        x = x.unsqueeze(1).expand(K, per_member, B, x.shape[-1]).reshape(K * per_member, B, x.shape[-1])
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if only_first:
+                w, b = w[0::2], b[0::2]
+            x = torch.baddbmm(b, x, w)
+            if i < last:
+                x = torch.relu(x)
+        return x.view(K, per_member, B)
+
+    def member(self, k: int) -> TwinCritic:
+        critic = TwinCritic.__new__(TwinCritic)
+        nn.Module.__init__(critic)
+        critic.weights = nn.ParameterList(nn.Parameter(w[2 * k:2 * k + 2].detach().clone()) for w in self.weights)
+        critic.biases = nn.ParameterList(nn.Parameter(b[2 * k:2 * k + 2].detach().clone()) for b in self.biases)
+        return critic
