@@ -18,6 +18,14 @@ recurrence over T runs in a hand-written autograd function (forward and backward
 autograd records a handful of nodes per layer rather than several per timestep. The recurrence itself
 runs in native code (csrc/spiking_recurrence.cpp, one pass over the state per timestep) when it can be
 built, and in the Python loops below otherwise; both compute the same equations in the same order.
+
+Members: `lateral` may also be (K, N, N), K independent networks ("members") sharing one call. B must be
+divisible by K; batch rows [k B/K, (k+1) B/K) belong to member k and see only lateral[k] (forward
+O(t-1)[rows_k] @ lateral[k]^T, backward dL/dV(t+1)[rows_k] @ lateral[k]), and dL/dW_N is (K, N, N). Each
+member's spikes, voltages and gradients are bit-identical to a separate call with its rows and lateral[k]:
+the member products are one matrix product per member on row slices, not a batched product (bmm), which
+on this BLAS sums in another order than mm (checked for float32 and float64). Without lateral weights the
+recurrence is elementwise and K members are just a larger batch.
 """
 
 from __future__ import annotations
@@ -58,12 +66,34 @@ def _native_can_run(x: torch.Tensor) -> bool:
     return x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64) and x.shape[0] >= 1
 
 
+def lateral_members(lateral: torch.Tensor | None, batch: int, n: int) -> int:
+    """The number of members K of `lateral` (0 for None or one (N, N) matrix, K for (K, N, N)), after
+    checking its shape against a batch of `batch` rows of `n` neurons; ValueError if it does not fit."""
+    if lateral is None:
+        return 0
+    if lateral.dim() == 2:
+        if tuple(lateral.shape) != (n, n):
+            raise ValueError(f"lateral must be ({n}, {n}) or (K, {n}, {n}) for N = {n} neurons, "
+                             f"got {tuple(lateral.shape)}")
+        return 0
+    if lateral.dim() != 3 or tuple(lateral.shape[1:]) != (n, n) or lateral.shape[0] < 1:
+        raise ValueError(f"lateral must be ({n}, {n}) or (K, {n}, {n}) for N = {n} neurons, "
+                         f"got {tuple(lateral.shape)}")
+    k = lateral.shape[0]
+    if batch % k:
+        raise ValueError(f"a batch of {batch} rows does not split into K = {k} members (lateral "
+                         f"{tuple(lateral.shape)}): B must be divisible by K")
+    return k
+
+
 def run_dynamics(feedforward: torch.Tensor, lateral: torch.Tensor | None, p: NeuronParams):
     """Run the recurrence on precomputed feedforward input W x(t) + b of shape (T, B, N).
 
     Returns spikes O and voltages V, both (T, B, N). No autograd: `SpikingRecurrence` wraps it.
-    Native code when available (see the module docstring), else `run_dynamics_python`.
+    Native code when available (see the module docstring), else `run_dynamics_python`. `lateral` is
+    None, (N, N) or (K, N, N) (members, see the module docstring).
     """
+    lateral_members(lateral, feedforward.shape[1], feedforward.shape[2])
     native = native_recurrence() if _native_can_run(feedforward) else None
     if native is not None:
         spikes, volts = native.forward(feedforward, lateral, p.current_decay, p.voltage_decay, p.threshold,
@@ -76,11 +106,16 @@ def run_dynamics_python(feedforward: torch.Tensor, lateral: torch.Tensor | None,
     """`run_dynamics` in PyTorch operations. Every step writes into preallocated buffers: at these
     sizes the cost is the number of tensor operations, not arithmetic."""
     T, B, N = feedforward.shape
+    members = lateral_members(lateral, B, N)
     a, beta, vth = p.current_decay, p.voltage_decay, p.threshold
     spikes = feedforward.new_empty(T, B, N)
     volts = feedforward.new_empty(T, B, N)
     c = feedforward[0].clone()
-    lat_t = None if lateral is None else lateral.t()
+    lat_t = None if lateral is None or members else lateral.t()
+    if members:  # W_N O(t-1) member by member: (rows, lateral[k]^T, its rows of the buffer)
+        m, lat_in = B // members, feedforward.new_empty(B, N)
+        products = [(slice(k * m, (k + 1) * m), lateral[k].t(), lat_in[k * m:(k + 1) * m])
+                    for k in range(members)]
     for t in range(T):
         v = volts[t]
         if t == 0:
@@ -93,6 +128,11 @@ def run_dynamics_python(feedforward: torch.Tensor, lateral: torch.Tensor | None,
                 torch.sub(volts[t - 1], spikes[t - 1], alpha=vth, out=v).mul_(beta).add_(c)
             if lat_t is not None:  # + W_N O(t-1), summed after the rest as in the native code
                 v.add_(spikes[t - 1] @ lat_t)
+            elif members:  # one mm per member into its rows (torch.bmm would not give mm's bits)
+                prev = spikes[t - 1]
+                for rows, lat_k, out in products:
+                    torch.mm(prev[rows], lat_k, out=out)
+                v.add_(lat_in)
         torch.gt(v, vth, out=spikes[t])
     return spikes, volts
 
@@ -118,7 +158,8 @@ class SpikingRecurrence(torch.autograd.Function):
 
 def recurrence_backward(grad_spikes, spikes, volts, lateral, p: NeuronParams):
     """(dL/d feedforward, dL/dW_N or None) of `run_dynamics`: native code when available, else
-    `recurrence_backward_python`."""
+    `recurrence_backward_python`. With K members (lateral (K, N, N)) dL/dW_N is (K, N, N)."""
+    lateral_members(lateral, volts.shape[1], volts.shape[2])
     native = native_recurrence() if _native_can_run(volts) else None
     if native is not None:
         return native.backward(grad_spikes, spikes, volts, lateral, p.current_decay, p.voltage_decay,
@@ -131,6 +172,10 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
     has_lateral = lateral is not None
     a, beta, vth = p.current_decay, p.voltage_decay, p.threshold
     T = spikes.shape[0]
+    B, N = volts.shape[1], volts.shape[2]
+    members = lateral_members(lateral, B, N)
+    m = B // members if members else B
+    rows = [slice(k * m, (k + 1) * m) for k in range(members)]  # member k's batch rows
     surr = surrogate(volts, vth, p.window)  # dO(t)/dV(t), all timesteps at once
     # dV(t+1)/dV(t) and dV(t+1)/dO(t) (without the lateral part), all timesteps at once.
     if p.reset.zeroes_voltage:
@@ -151,7 +196,10 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
                 ds = torch.addcmul(grad_spikes[t], dv_next, dv_ds[t])
             else:
                 ds = torch.add(grad_spikes[t], dv_next, alpha=-beta * vth)
-            if has_lateral:
+            if members:  # member k: its rows of dL/dV(t+1) through lateral[k], one product each
+                for k, r in enumerate(rows):
+                    ds[r].addmm_(dv_next[r], lateral[k])
+            elif has_lateral:
                 ds.addmm_(dv_next, lateral)
             dv = ds.mul_(surr[t])
             if dv_dv is not None:
@@ -163,8 +211,13 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
             grad_v[t].copy_(dv)
         dv_next = dv
     grad_lat = None
-    if has_lateral:  # dL/dW_N = sum_t dL/dV(t+1)^T O(t), one matrix product over all timesteps
-        N = volts.shape[2]
+    if members:  # per member: its rows of all timesteps, (T-1, K, B/K, N) -> (K, (T-1) B/K, N), then mm
+        gv = grad_v[1:].reshape(T - 1, members, m, N).permute(1, 0, 2, 3).reshape(members, (T - 1) * m, N)
+        sp = spikes[:-1].reshape(T - 1, members, m, N).permute(1, 0, 2, 3).reshape(members, (T - 1) * m, N)
+        grad_lat = volts.new_empty(members, N, N)
+        for k in range(members):
+            torch.mm(gv[k].t(), sp[k], out=grad_lat[k])
+    elif has_lateral:  # dL/dW_N = sum_t dL/dV(t+1)^T O(t), one matrix product over all timesteps
         grad_lat = grad_v[1:].reshape(-1, N).t() @ spikes[:-1].reshape(-1, N)
     return grad_ff, grad_lat
 

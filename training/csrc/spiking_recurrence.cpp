@@ -9,6 +9,14 @@
 //   read once and V, O written once;
 // - with lateral weights the timesteps couple all neurons through W_N O(t-1) (a matrix product,
 //   at::mm_out, the same BLAS as torch), so the loop runs step by step, one vectorised pass each.
+// - members: W_N may also be (K, N, N), K independent networks in one call; batch rows
+//   [k B/K, (k+1) B/K) are member k's and see only W_N[k], and dL/dW_N is (K, N, N). The elementwise
+//   passes are unchanged; each lateral product is one at::mm_out per member into its rows, so that a
+//   member's bits equal those of a separate call with its rows and W_N[k]. (at::bmm_out on (K, B/K, N)
+//   views does not: measured with torch's MKL build, float32 and float64, it differs from a per-member
+//   mm even for K = 1 in the small forward and backward products (ATen sends small batched products
+//   to its own loop) and in the larger dL/dW_N products; per-member mm_out into slices matched bit for
+//   bit in every shape and alignment tried.)
 // The loops are branch-free (a comparison selects 0 or 1), index with int64_t and use restrict-qualified
 // pointers, so that the compiler vectorises them (check with -fopt-info-vec).
 //
@@ -134,6 +142,30 @@ void backward_independent(const S* __restrict gs, const S* __restrict volts,
   }
 }
 
+// The number of members K of a (K, N, N) lateral tensor, 0 for one (N, N) matrix; checks the shapes
+// against a batch of B rows of N neurons.
+int64_t lateral_members(const at::Tensor& lateral, int64_t B, int64_t N) {
+  TORCH_CHECK((lateral.dim() == 2 || (lateral.dim() == 3 && lateral.size(0) >= 1)) &&
+                  lateral.size(-2) == N && lateral.size(-1) == N,
+              "lateral must be (", N, ", ", N, ") or (K, ", N, ", ", N, ") for N = ", N, " neurons, got ",
+              lateral.sizes());
+  if (lateral.dim() == 2) return 0;
+  const int64_t K = lateral.size(0);
+  TORCH_CHECK(B % K == 0, "a batch of ", B, " rows does not split into K = ", K,
+              " members (lateral ", lateral.sizes(), "): B must be divisible by K");
+  return K;
+}
+
+// out[rows_k] = x[rows_k] W_k for every member k, W_k = lateral[k] (or its transpose): one mm per member
+// into its rows (see the top of this file for why not at::bmm_out).
+void members_mm(at::Tensor& out, const at::Tensor& x, const at::Tensor& lateral, bool transpose) {
+  const int64_t K = lateral.size(0), m = x.size(0) / K;
+  for (int64_t k = 0; k < K; ++k) {
+    auto rows = out.narrow(0, k * m, m);
+    at::mm_out(rows, x.narrow(0, k * m, m), transpose ? lateral[k].t() : lateral[k]);
+  }
+}
+
 template <typename S>
 void check_operand(const at::Tensor& x, const char* what) {
   TORCH_CHECK(x.dim() == 3 && x.is_contiguous() && x.scalar_type() == c10::CppTypeToScalarType<S>::value,
@@ -142,7 +174,7 @@ void check_operand(const at::Tensor& x, const char* what) {
 
 }  // namespace
 
-// feedforward (T, B, N) -> {spikes, volts}, both (T, B, N).
+// feedforward (T, B, N), lateral none, (N, N) or (K, N, N) -> {spikes, volts}, both (T, B, N).
 std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional<at::Tensor> lateral,
                                            double a, double beta, double vth, bool hard) {
   TORCH_CHECK(feedforward.dim() == 3 && feedforward.size(0) >= 1, "feedforward must be (T >= 1, B, N)");
@@ -151,6 +183,7 @@ std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional
   const int64_t T = ff.size(0), B = ff.size(1), N = ff.size(2), n = B * N;
   auto spikes = at::empty_like(ff), volts = at::empty_like(ff);
   const bool has_lat = lateral.has_value() && lateral->defined();
+  const int64_t members = has_lat ? lateral_members(*lateral, B, N) : 0;
   AT_DISPATCH_FLOATING_TYPES(ff.scalar_type(), "recurrence_forward", [&] {
     using S = scalar_t;
     const S sa = a, sb = beta, sv = vth;
@@ -164,14 +197,17 @@ std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional
       return;
     }
     auto current = ff[0].clone();
-    auto lat_t = lateral->t();
+    auto lat_t = members ? at::Tensor() : lateral->t();
     auto lat_in = at::empty({B, N}, ff.options());
     volts[0].copy_(current);  // V(0) = O(0) = 0, so V(1) = I(1)
     spikes[0].copy_(at::gt(volts[0], vth));
     S* C = current.data_ptr<S>();
     S* L = lat_in.data_ptr<S>();
     for (int64_t t = 1; t < T; ++t) {
-      at::mm_out(lat_in, spikes[t - 1], lat_t);
+      if (members)
+        members_mm(lat_in, spikes[t - 1], *lateral, /*transpose=*/true);
+      else
+        at::mm_out(lat_in, spikes[t - 1], lat_t);
       at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
         (hard ? forward_step<S, true> : forward_step<S, false>)(F + t * n, C, V + (t - 1) * n, O + (t - 1) * n, L,
                                                                 V + t * n, O + t * n, lo, hi, sa, sb, sv);
@@ -181,7 +217,7 @@ std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional
   return {spikes, volts};
 }
 
-// dL/dO (T, B, N) -> {dL/d feedforward (T, B, N), dL/dW_N (N, N) or undefined}.
+// dL/dO (T, B, N) -> {dL/d feedforward (T, B, N), dL/dW_N (N, N), (K, N, N) with members, or undefined}.
 std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor spikes, at::Tensor volts,
                                             c10::optional<at::Tensor> lateral, double a, double beta,
                                             double vth, double window, bool hard) {
@@ -192,6 +228,7 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
   auto gs = grad_spikes.contiguous();
   const int64_t T = volts.size(0), B = volts.size(1), N = volts.size(2), n = B * N;
   const bool has_lat = lateral.has_value() && lateral->defined();
+  const int64_t members = has_lat ? lateral_members(*lateral, B, N) : 0;
   auto grad_ff = at::empty_like(volts);
   at::Tensor grad_lat;
   AT_DISPATCH_FLOATING_TYPES(volts.scalar_type(), "recurrence_backward", [&] {
@@ -220,12 +257,28 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
       GF[(T - 1) * n + i] = DV[(T - 1) * n + i];
     }
     for (int64_t t = T - 2; t >= 0; --t) {
-      at::mm_out(lat_back, grad_v[t + 1], *lateral);  // dL/dO(t) through W_N O(t)
+      if (members)  // dL/dO(t) through W_N O(t)
+        members_mm(lat_back, grad_v[t + 1], *lateral, /*transpose=*/false);
+      else
+        at::mm_out(lat_back, grad_v[t + 1], *lateral);
       at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
         (hard ? backward_step<S, true> : backward_step<S, false>)(G + t * n, V + t * n, O + t * n, DV + (t + 1) * n,
                                                                   GF + (t + 1) * n, LB, DV + t * n, GF + t * n, lo,
                                                                   hi, sa, sb, sv, sw);
       });
+    }
+    if (members) {  // per member: its rows of all timesteps, (T-1, K, B/K, N) -> (K, (T-1) B/K, N), then mm
+      const int64_t m = B / members;
+      auto by_member = [&](const at::Tensor& x) {
+        return x.reshape({T - 1, members, m, N}).permute({1, 0, 2, 3}).reshape({members, (T - 1) * m, N});
+      };
+      auto gv = by_member(grad_v.slice(0, 1)), sp = by_member(spikes.slice(0, 0, T - 1));
+      grad_lat = at::empty({members, N, N}, volts.options());
+      for (int64_t k = 0; k < members; ++k) {
+        auto out = grad_lat[k];
+        at::mm_out(out, gv[k].t(), sp[k]);
+      }
+      return;
     }
     // dL/dW_N = sum_t dL/dV(t+1)^T O(t), one product over all timesteps
     grad_lat = grad_v.slice(0, 1).reshape({-1, N}).t().mm(spikes.slice(0, 0, T - 1).reshape({-1, N}));
