@@ -17,11 +17,21 @@ tensors: what checkpoints, evaluation and export take.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .actor import build_actor
 from .critic import TwinCritic
 from .neurons import SpikingRecurrence
+
+
+def linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """x_k W_k^T + b_k for each member: (K, R, M), (K, N, M), (K, N) -> (K, R, N). One member takes
+    F.linear, the single-seed module's own operation (so a group of one seed is its single run, bit
+    for bit; a batched product of one matrix can round otherwise where R or N is 1)."""
+    if w.shape[0] == 1:
+        return F.linear(x[0], w[0], b[0]).unsqueeze(0)
+    return torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
 
 
 def _key(name: str) -> str:
@@ -79,7 +89,7 @@ class EnsembleActor(nn.Module):
         n = len(self.template.net) // 2 + 1
         for i in range(n):
             w, b = self.weight(f"net.{2 * i}.weight"), self.weight(f"net.{2 * i}.bias")
-            x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+            x = linear(x, w, b)
             if i < n - 1:
                 x = torch.relu(x)
         return torch.tanh(x) * self.config.act_limit
@@ -108,10 +118,10 @@ class EnsembleActor(nn.Module):
         T, KB, M = x.shape
         B = KB // K
         if T > 1 and x.stride(0) == 0:  # a time-constant input (graded coding): once, then expanded
-            out = torch.baddbmm(b.unsqueeze(1), x[0].view(K, B, M), w.transpose(1, 2))
+            out = linear(x[0].view(K, B, M), w, b)
             return out.reshape(KB, -1).unsqueeze(0).expand(T, KB, -1)
         by_member = x.view(T, K, B, M).transpose(0, 1).reshape(K, T * B, M)
-        out = torch.baddbmm(b.unsqueeze(1), by_member, w.transpose(1, 2))  # (K, T * B, N)
+        out = linear(by_member, w, b)  # (K, T * B, N)
         return out.view(K, T, B, -1).transpose(0, 1).reshape(T, KB, -1)
 
 
