@@ -147,3 +147,23 @@ def test_a_failing_trial_stops_no_other_and_is_listed(tmp_path):
     out = subprocess.run(cmd + ["--extend"], capture_output=True, text=True, timeout=300)
     assert out.returncode == 1, out.stderr
     assert "3 of 4 trials done" in out.stderr and "failed: Pendulum-v1/dan/s1" in out.stderr
+
+
+def test_a_batched_sweep_trains_each_configuration_as_one_group_in_the_report_layout(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    cmd = sweep_cmd(sweep_dir)
+    cmd[cmd.index("steps=2400")] = "steps=1200"
+    cmd[cmd.index("popsan"):cmd.index("popsan") + 2] = ["dan"]  # one preset: one task of two seeds
+    done = subprocess.run(cmd + ["--batch-seeds"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "1 of 1 tasks done" in done.stderr
+    group = sweep_dir / "Pendulum-v1" / "dan"
+    assert json.loads((group / "group.json").read_text())["seeds"] == [0, 1]
+    assert read_status(group)["state"] == "done"
+    from lisan_deploy.report.results import read_sweep, table2
+
+    groups, missing = read_sweep(sweep_dir)
+    assert not missing and len(groups) == 1 and len(groups[0].curves) == 2
+    assert table2(groups)[0].at_step in (600, 1200)
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)  # the stored grid batches
+    assert again.returncode == 2 and "another grid" in again.stderr

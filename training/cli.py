@@ -135,8 +135,10 @@ def given_flags(argv: Sequence[str] | None) -> set[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from lisan_deploy.training.group import GroupTrainer
+
     trainer = prepare(args, argv)
-    if hasattr(trainer, "seats"):  # a group of seeds
+    if isinstance(trainer, GroupTrainer):
         trainer.train(progress=not args.quiet)
         for seat in trainer.seats:
             best = max(h["eval_return"] for h in seat.history)

@@ -47,14 +47,41 @@ class EnsembleActor(nn.Module):
         self.config, self.members = cfg, len(actors)
         # Structure, coding and neuron constants only: kept out of the module tree (not a parameter holder).
         object.__setattr__(self, "template", build_actor(cfg).requires_grad_(False))
+        self.template.obs_norm.enabled = False  # template(x) is then template.policy(x)
         self.norms = nn.ModuleList(a.obs_norm for a in actors)  # K running statistics, updated one by one
         params = {n for n, _ in actors[0].named_parameters()}
+        self._names = sorted(params)
         self.p = nn.ParameterDict({_key(n): nn.Parameter(torch.stack([dict(a.named_parameters())[n].detach()
                                                                        for a in actors]).clone())
                                    for n in sorted(params)})
         masks = {n: b for n, b in actors[0].named_buffers() if n.endswith("lateral_mask") and b is not None}
         for n, b in masks.items():
             self.register_buffer(_key(n).replace("/", "_"), b.clone())
+
+    def _single(self) -> nn.Module:
+        """One member: a single-seed module whose tensors are views of the stacked parameters (built
+        once; gradients reach the stacked tensors, optimiser steps on them show through)."""
+        single = self.__dict__.get("_single_module")
+        if single is None:
+            single = build_actor(self.config)
+            single.obs_norm.enabled = False
+            for name in self._names:
+                owner, _, attr = name.rpartition(".")
+                module = single.get_submodule(owner) if owner else single
+                del module._parameters[attr]
+                with torch.enable_grad():  # a view made under no_grad would carry no gradient back
+                    setattr(module, attr, self.p[_key(name)][0])
+            self.__dict__["_single_module"] = single
+        return single
+
+    def __deepcopy__(self, memo):
+        """A copy without the one-member view module (its views would copy as detached tensors)."""
+        import copy
+
+        new = self.__class__.__new__(self.__class__)
+        memo[id(self)] = new
+        new.__dict__.update({k: copy.deepcopy(v, memo) for k, v in self.__dict__.items() if k != "_single_module"})
+        return new
 
     def weight(self, name: str) -> torch.Tensor:
         return self.p[_key(name)]
@@ -73,6 +100,8 @@ class EnsembleActor(nn.Module):
         norm = self.norms[0]
         if not norm.enabled:
             return obs
+        if self.members == 1:
+            return norm(obs[0]).unsqueeze(0)
         from .normalizer import EPS
 
         mean = torch.stack([n.mean for n in self.norms]).unsqueeze(1).to(obs.dtype)
@@ -83,6 +112,8 @@ class EnsembleActor(nn.Module):
         return self.policy(self.normalise(obs))
 
     def policy(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.members == 1:  # the single-seed module itself, on views of member 0's tensors
+            return self._single()(obs[0]).unsqueeze(0)
         return self._spiking(obs) if self.config.architecture == "spiking" else self._deep(obs)
 
     def _deep(self, x: torch.Tensor) -> torch.Tensor:
@@ -139,6 +170,8 @@ class EnsembleCritic(nn.Module):
     def forward(self, obs: torch.Tensor, act: torch.Tensor, only_first: bool = False) -> torch.Tensor:
         """(K, B, .) inputs -> Q values (K, 2, B), or (K, 1, B) with `only_first` (Q1 alone)."""
         K, B = obs.shape[:2]
+        if K == 1:  # TwinCritic's own forward: its weights are exactly these (2, m, k) tensors
+            return TwinCritic.forward(self, obs[0], act[0], only_first).unsqueeze(0)
         x = torch.cat([obs, act], dim=-1)
         per_member = 1 if only_first else 2
         x = x.unsqueeze(1).expand(K, per_member, B, x.shape[-1]).reshape(K * per_member, B, x.shape[-1])

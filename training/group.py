@@ -180,8 +180,7 @@ class GroupTrainer:
             return
         if self.step >= td3.first_update and self.step % td3.update_every == 0:
             for _ in range(td3.update_every):
-                batches = [s.buffer.sample(td3.batch_size, s.rng) for s in self.seats]
-                self.agent.update(Batch(*(torch.stack([getattr(b, f) for b in batches]) for f in ReplayBuffer.FIELDS)))
+                self.agent.update(stack_batches([s.buffer.sample(td3.batch_size, s.rng) for s in self.seats]))
 
     def evaluate_and_save(self) -> None:
         loop = self.run.loop
@@ -289,6 +288,13 @@ class GroupTrainer:
             seat.actions = [a for a in s["episode_actions"].numpy()]
             for action in seat.actions:
                 seat.obs, *_ = seat.env.step(action)
+
+
+def stack_batches(batches: list[Batch]) -> Batch:
+    """K seeds' batches as one with a leading members axis (one seed: a view, no copy)."""
+    if len(batches) == 1:
+        return Batch(*(getattr(batches[0], f).unsqueeze(0) for f in ReplayBuffer.FIELDS))
+    return Batch(*(torch.stack([getattr(b, f) for b in batches]) for f in ReplayBuffer.FIELDS))
 
 
 def write_group_file(group_dir: Path, run: RunConfig, seeds: list[int], resume_step: int | None = None) -> None:

@@ -95,8 +95,9 @@ class Grid:
     flags: dict = field(default_factory=dict)
     axes: dict = field(default_factory=dict)
     preset_flags: dict = field(default_factory=dict)
+    batch_seeds: bool = False  # one task per configuration, its seeds trained together (lisan-train --seeds)
 
-    KEYS = ("envs", "presets", "seeds", "flags", "axes", "preset_flags")
+    KEYS = ("envs", "presets", "seeds", "flags", "axes", "preset_flags", "batch_seeds")
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "grid") -> "Grid":
@@ -109,7 +110,7 @@ class Grid:
         as_list = lambda v: v if isinstance(v, list) else [v]  # noqa: E731
         grid = cls([str(e) for e in as_list(d["envs"])], [str(p) for p in as_list(d["presets"])],
                    parse_seeds(d["seeds"]), dict(d.get("flags", {})), dict(d.get("axes", {})),
-                   {k: dict(v) for k, v in d.get("preset_flags", {}).items()})
+                   {k: dict(v) for k, v in d.get("preset_flags", {}).items()}, bool(d.get("batch_seeds", False)))
         for what, names in (("environment", grid.envs), ("preset", grid.presets)):
             if len(set(names)) != len(names):
                 raise LisanError(f"{where}: a {what} is listed twice")
@@ -138,7 +139,7 @@ class Grid:
 
     def to_dict(self) -> dict:
         return {"envs": self.envs, "presets": self.presets, "seeds": self.seeds, "flags": self.flags,
-                "axes": self.axes, "preset_flags": self.preset_flags}
+                "axes": self.axes, "preset_flags": self.preset_flags, "batch_seeds": self.batch_seeds}
 
     def trials(self) -> list[Trial]:
         axis_flags = [f.lstrip("-") for f in self.axes]
@@ -154,6 +155,44 @@ class Grid:
         return out
 
 
+@dataclass(frozen=True)
+class Task:
+    """What one Ray task trains: one trial, or (batch_seeds) every seed of one configuration as a group,
+    whose folder SWEEP/<env>/<model> holds the seeds' run folders s<seed>/ where unbatched trials put them."""
+
+    trials: tuple[Trial, ...]
+    batched: bool
+
+    @property
+    def name(self) -> str:
+        first = self.trials[0]
+        return f"{first.env}/{first.model}" if self.batched else first.name
+
+    def train_argv(self, run_dir: Path) -> list[str]:
+        first = self.trials[0]
+        if not self.batched:
+            return first.train_argv(run_dir)
+        seeds = ",".join(str(t.seed) for t in self.trials)
+        return ["--env", first.env, "--preset", first.preset, "--seeds", seeds, "--out", str(run_dir), *first.argv,
+                "--quiet"]
+
+    def to_dict(self) -> dict:
+        return {"trials": [t.to_dict() for t in self.trials], "batched": self.batched}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Task":
+        return cls(tuple(Trial.from_dict(t) for t in d["trials"]), bool(d["batched"]))
+
+
+def make_tasks(trials: list[Trial], batched: bool) -> list[Task]:
+    if not batched:
+        return [Task((t,), False) for t in trials]
+    groups: dict[tuple, list[Trial]] = {}
+    for t in trials:
+        groups.setdefault((t.env, t.model), []).append(t)
+    return [Task(tuple(g), True) for g in groups.values()]
+
+
 class _RaisingParser(argparse.ArgumentParser):
     """lisan-train's parser, reporting a bad flag as a LisanError instead of exiting."""
 
@@ -161,7 +200,7 @@ class _RaisingParser(argparse.ArgumentParser):
         raise LisanError(message)
 
 
-def trial_args(trial: Trial, run_dir: Path) -> tuple[argparse.Namespace, list[str]]:
+def trial_args(trial: Trial | Task, run_dir: Path) -> tuple[argparse.Namespace, list[str]]:
     from .cli import build_parser
 
     argv = trial.train_argv(run_dir)
@@ -173,7 +212,7 @@ def trial_args(trial: Trial, run_dir: Path) -> tuple[argparse.Namespace, list[st
         raise LisanError(f"trial {trial.name}: {exc}") from None
 
 
-def check_trials(trials: list[Trial], sweep_dir: Path) -> None:
+def check_trials(trials: list[Trial | Task], sweep_dir: Path) -> None:
     """Refuse the grid before anything runs: every trial's flags parse and its configuration is valid
     (presets, environments, every value checked as lisan-train checks it)."""
     from .cli import run_config
@@ -209,6 +248,10 @@ def open_sweep(sweep_dir: Path, grid: Grid | None, extend: bool) -> tuple[Grid, 
     trials = grid.trials()
     if stored is not None:
         old_trials, old_grid = stored
+        if grid.batch_seeds != old_grid.batch_seeds:
+            how = "batches" if old_grid.batch_seeds else "does not batch"
+            raise LisanError(f"{sweep_dir} holds a sweep of another grid: it {how} its seeds (--batch-seeds); "
+                             f"continue it as it is (lisan-sweep {sweep_dir}) or give another directory")
         old = {t.name: t for t in old_trials}
         changed = [t.name for t in trials if t.name in old and old[t.name] != t]
         if changed:
@@ -229,7 +272,7 @@ def merge_grids(a: Grid, b: Grid) -> Grid:
     union = lambda x, y: x + [v for v in y if v not in x]  # noqa: E731
     return Grid(union(a.envs, b.envs), union(a.presets, b.presets), union(a.seeds, b.seeds), dict(a.flags),
                 {k: union(a.axes.get(k, []), b.axes.get(k, [])) for k in {**a.axes, **b.axes}},
-                {**b.preset_flags, **a.preset_flags})
+                {**b.preset_flags, **a.preset_flags}, a.batch_seeds)
 
 
 def save_sweep(sweep_dir: Path, grid: Grid, trials: list[Trial]) -> None:
@@ -264,18 +307,31 @@ class StatusWriter:
 
     def __call__(self, trainer) -> None:
         now = time.perf_counter()
-        if now - self.last_write < STATUS_EVERY_S and len(trainer.history) == self.evaluations:
+        evaluations = len(history_of(trainer))
+        if now - self.last_write < STATUS_EVERY_S and evaluations == self.evaluations:
             return
-        self.last_write, self.evaluations = now, len(trainer.history)
+        self.last_write, self.evaluations = now, evaluations
         self.write(trainer, "running")
 
     def write(self, trainer, state: str, **extra) -> None:
-        history = trainer.history
+        history = history_of(trainer)
         rate = (trainer.step - self.start_step) / max(time.perf_counter() - self.started, 1e-9)
         write_status(self.run_dir, state=state, step=trainer.step, total=trainer.run.loop.total_steps,
                      last=history[-1]["eval_return"] if history else None,
                      best=max(h["eval_return"] for h in history) if history else None,
                      steps_per_s=round(rate, 1), started_at=self.start_step, **extra)
+
+
+def history_of(trainer) -> list[dict]:
+    """A run's evaluations; a group's averaged over its seeds (what its status reports)."""
+    from .group import GroupTrainer
+
+    if not isinstance(trainer, GroupTrainer):
+        return trainer.history
+    group = trainer
+    n = min(len(seat.history) for seat in group.seats)
+    return [{"eval_return": sum(seat.history[i]["eval_return"] for seat in group.seats) / len(group.seats)}
+            for i in range(n)]
 
 
 def finished_step(run_dir: Path) -> int | None:
@@ -289,12 +345,15 @@ def finished_step(run_dir: Path) -> int | None:
     return step if step >= total else None
 
 
-def run_trial(trial_dict: dict, run_dir: str) -> dict:
-    """Train one trial to its end: a new run, or the run already in `run_dir` resumed."""
+def run_task(task_dict: dict, run_dir: str) -> dict:
+    """Train one task to its end: a new run (or group), or the one already in `run_dir` resumed."""
+    from .group import is_group, resume_group
     from .train import resume_run
 
-    trial, run_dir = Trial.from_dict(trial_dict), Path(run_dir)
-    if (run_dir / "run.json").exists():
+    task, run_dir = Task.from_dict(task_dict), Path(run_dir)
+    if is_group(run_dir):
+        trainer = resume_group(run_dir)
+    elif (run_dir / "run.json").exists():
         if finished_step(run_dir) is not None:  # killed between its last evaluation and its status
             write_status(run_dir, state="done", step=finished_step(run_dir))
             return read_status(run_dir)
@@ -302,11 +361,12 @@ def run_trial(trial_dict: dict, run_dir: str) -> dict:
     else:
         from .cli import prepare
 
-        args, argv = trial_args(trial, run_dir)
+        args, argv = trial_args(task, run_dir)
         trainer = prepare(args, argv)
     status = StatusWriter(run_dir, trainer.step)
     trainer.observer = status
     status.write(trainer, "running")
-    trainer.train(progress=False)
+    if trainer.step < trainer.run.loop.total_steps:
+        trainer.train(progress=False)
     status.write(trainer, "done")
     return read_status(run_dir)

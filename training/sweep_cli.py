@@ -14,7 +14,7 @@ from lisan_deploy.errors import LisanError, shorten
 
 from lisan_deploy.cli import parse_seeds
 
-from .sweep import Grid, Trial, check_trials, open_sweep, read_status, save_sweep, write_status
+from .sweep import Grid, Task, check_trials, make_tasks, open_sweep, read_status, save_sweep, write_status
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "no-obs-norm=true); repeatable")
     p.add_argument("--axis", action="append", default=[], metavar="FLAG=V1,V2",
                    help="another grid axis: a lisan-train flag and its comma-separated values; repeatable")
+    p.add_argument("--batch-seeds", action="store_true",
+                   help="train each configuration's seeds together in one process (lisan-train --seeds: one "
+                        "task per configuration, its networks batched) instead of one task per seed")
     p.add_argument("--extend", action="store_true",
                    help="add this grid's trials to the sweep already in SWEEP_DIR (otherwise a different grid "
                         "is refused)")
@@ -94,6 +97,8 @@ def grid_from_args(args) -> Grid | None:
         d.setdefault("axes", {})[name] = [value_of(v) for v in values.split(",")]
     if not d:
         return None
+    if args.batch_seeds:
+        d["batch_seeds"] = True
     d.setdefault("flags", {}).setdefault("threads", args.cpus_per_trial)
     return Grid.from_dict(d, args.grid or "the grid")
 
@@ -103,7 +108,7 @@ def fmt(value, spec: str) -> str:
     return "" if value is None else format(value, spec)
 
 
-def progress_table(trials: list[Trial], sweep_dir: Path) -> str:
+def progress_table(trials: list[Task], sweep_dir: Path) -> str:
     width = max(len(t.name) for t in trials)
     lines = [f"{'trial':<{width}}  {'state':<8} {'step':>9} {'of':>9} {'last eval':>10} {'best eval':>10} {'steps/s':>8}"]
     for t in trials:
@@ -162,22 +167,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     sweep_dir = Path(args.sweep_dir)
     grid = grid_from_args(args)
-    grid, trials = open_sweep(sweep_dir, grid, args.extend)
+    grid, all_trials = open_sweep(sweep_dir, grid, args.extend)
+    trials = make_tasks(all_trials, grid.batch_seeds)
     check_trials(trials, sweep_dir)
-    save_sweep(sweep_dir, grid, trials)
+    save_sweep(sweep_dir, grid, all_trials)
     pending = [t for t in trials if read_status(sweep_dir / t.name)["state"] != "done"]
     # Seed by seed: a sweep cut short has every model at its first seeds rather than some at all of theirs.
     seed_rank = {s: i for i, s in enumerate(grid.seeds)}
-    pending.sort(key=lambda t: seed_rank.get(t.seed, len(seed_rank)))
-    print(f"lisan-sweep: {len(trials)} trials in {sweep_dir}: {len(trials) - len(pending)} done, "
+    pending.sort(key=lambda t: seed_rank.get(t.trials[0].seed, len(seed_rank)))
+    what = "tasks (each a configuration, its seeds batched)" if grid.batch_seeds else "trials"
+    print(f"lisan-sweep: {len(trials)} {what} in {sweep_dir}: {len(trials) - len(pending)} done, "
           f"{len(pending)} to run", file=sys.stderr)
     display = Display(args.quiet, args.refresh)
     failures: dict[str, str] = {}
     if pending:
         ray = start_ray(args)
-        from .sweep import run_trial
+        from .sweep import run_task
 
-        remote = ray.remote(num_cpus=args.cpus_per_trial, max_retries=0)(run_trial)
+        remote = ray.remote(num_cpus=args.cpus_per_trial, max_retries=0)(run_task)
         refs = {remote.remote(t.to_dict(), str(sweep_dir / t.name)): t for t in pending}
         try:
             while refs:
@@ -202,7 +209,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif not args.quiet:
         display.show(progress_table(trials, sweep_dir), force=True)
     ok = len(trials) - len(failures)
-    print(f"lisan-sweep: {ok} of {len(trials)} trials done in {sweep_dir}", file=sys.stderr)
+    print(f"lisan-sweep: {ok} of {len(trials)} {'tasks' if grid.batch_seeds else 'trials'} done in {sweep_dir}",
+          file=sys.stderr)
     for name, line in failures.items():
         print(f"  failed: {name}: {line}", file=sys.stderr)
     return 1 if failures else 0
