@@ -185,6 +185,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .sweep import run_task
 
         remote = ray.remote(num_cpus=args.cpus_per_trial, max_retries=0)(run_task)
+        for t in pending:  # a failure of an earlier sweep is retried: pending again until it starts
+            status = read_status(sweep_dir / t.name)
+            if status["state"] == "failed":
+                try:
+                    write_status(sweep_dir / t.name, **dict(status, state="pending"))
+                except (OSError, LisanError):
+                    pass
         refs = {remote.remote(t.to_dict(), str(sweep_dir / t.name)): t for t in pending}
         try:
             while refs:
