@@ -167,3 +167,15 @@ def test_a_batched_sweep_trains_each_configuration_as_one_group_in_the_report_la
     assert table2(groups)[0].at_step in (600, 1200)
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)  # the stored grid batches
     assert again.returncode == 2 and "another grid" in again.stderr
+
+
+def test_sigterm_ends_a_sweep_as_ctrl_c_does(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    proc = subprocess.Popen(sweep_cmd(sweep_dir), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 180
+    while not any(read_status(d)["state"] == "running" for d in (sweep_dir / "Pendulum-v1").glob("*/s*")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else "slow"
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted; start it again" in err, err

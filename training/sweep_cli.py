@@ -163,6 +163,10 @@ def failure_line(exc: BaseException) -> str:
     return shorten(f"{type(cause).__name__}: {text}", 200)
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     sweep_dir = Path(args.sweep_dir)
@@ -182,12 +186,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     failures: dict[str, str] = {}
     if pending:
         ray = start_ray(args)
+        import signal
+
+        # `kill` (a scheduler's stop) ends the sweep as Ctrl-C does; set after Ray's own handler.
+        signal.signal(signal.SIGTERM, _interrupt)
         from .sweep import run_task
 
         remote = ray.remote(num_cpus=args.cpus_per_trial, max_retries=0)(run_task)
-        for t in pending:  # a failure of an earlier sweep is retried: pending again until it starts
+        for t in pending:  # an earlier sweep's failed or cut trial: pending again until it starts
             status = read_status(sweep_dir / t.name)
-            if status["state"] == "failed":
+            if status["state"] in ("failed", "running"):  # running: a driver that died left it
                 try:
                     write_status(sweep_dir / t.name, **dict(status, state="pending"))
                 except (OSError, LisanError):
