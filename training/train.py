@@ -246,7 +246,8 @@ class Trainer:
     def curve_title(self) -> str:
         ft = self.fine_tune
         what = "" if ft is None else f", fine-tuned at {ft.bits} bits ({ft.method.value}; integer actor)"
-        return f"{self.run.actor.preset} on {self.env_id}{what}"
+        recipe = "" if self.run.recipe == "paper" else f", {self.run.recipe}'s recipe"
+        return f"{self.run.actor.preset} on {self.env_id}{recipe}{what}"
 
     def _report_interruption(self) -> None:
         """Ctrl-C: draw the curve so far and say what --resume will redo (resume.pt waits for an episode end)."""
