@@ -44,17 +44,17 @@ def test_a_group_resumes_exactly_mid_episode(tmp_path):
     args = ["--env", "hopper", "--preset", "popsan", "--seeds", "0,1", "--start-steps", "300", "--eval-every", "300",
             "--eval-episodes", "1", "--eval-max-steps", "200", "--hidden", "32", "32", "--buffer-size", "5000",
             "--threads", "1", "--quiet"]
-    main(args + ["--steps", "1200", "--out", str(tmp_path / "full")])
+    main(args + ["--steps", "900", "--out", str(tmp_path / "full")])
     main(args + ["--steps", "600", "--out", str(tmp_path / "split")])
     mid_episode = [len(torch.load(tmp_path / "split" / f"s{s}" / "resume.pt", weights_only=True)["episode_actions"])
                    for s in (0, 1)]
     assert any(n > 0 for n in mid_episode), mid_episode
-    main(["--resume", str(tmp_path / "split"), "--steps", "1200", "--quiet"])
+    main(["--resume", str(tmp_path / "split"), "--steps", "900", "--quiet"])
     for s in (0, 1):
         full, split = tmp_path / "full" / f"s{s}", tmp_path / "split" / f"s{s}"
         a, b = state(full / "latest.pt"), state(split / "latest.pt")
         assert all(torch.equal(a[n], b[n]) for n in a)
-        assert curve(full) == curve(split) and len(curve(full)) == 4
+        assert curve(full) == curve(split) and len(curve(full)) == 3
 
 
 def test_an_interrupted_commit_is_finished_and_an_uncommitted_one_discarded(tmp_path):

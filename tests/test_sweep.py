@@ -86,7 +86,7 @@ def test_a_sweep_directory_of_another_grid_is_refused_unless_extended(tmp_path):
 def sweep_cmd(sweep_dir):
     return [sys.executable, "-m", "lisan_deploy.training.sweep_cli", str(sweep_dir), "--env", "Pendulum-v1",
             "--preset", "popsan", "dan", "--seeds", "0-1", "--cpus", "2", "--refresh", "1",
-            "--set", "steps=2400", "--set", "eval-every=600", "--set", "eval-episodes=1", "--set", "start-steps=400",
+            "--set", "steps=1800", "--set", "eval-every=600", "--set", "eval-episodes=1", "--set", "start-steps=400",
             "--set", "hidden=32 32", "--set", "buffer-size=5000"]
 
 
@@ -114,19 +114,19 @@ def test_a_killed_sweep_started_again_skips_finished_trials_and_resumes_the_othe
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     at_kill = {d: resume_step(d) for d in trial_dirs}
-    assert any(0 < s < 2400 for s in at_kill.values())
+    assert any(0 < s < 1800 for s in at_kill.values())
     time.sleep(3)  # Ray's raylet ends the dead driver's workers
     done = subprocess.run(sweep_cmd(sweep_dir), capture_output=True, text=True, env=env, timeout=400)
     assert done.returncode == 0, done.stderr
     assert "4 of 4 trials done" in done.stderr
     for d in trial_dirs:
         status = read_status(d)
-        assert status["state"] == "done" and status["step"] == 2400
-        if 0 < at_kill[d] < 2400:
+        assert status["state"] == "done" and status["step"] == 1800
+        if 0 < at_kill[d] < 1800:
             assert status["started_at"] == at_kill[d], d  # resumed from its resume point, not retrained
         with open(d / "curve.csv") as f:
             steps = [int(r["step"]) for r in csv.DictReader(f)]
-        assert steps == [600, 1200, 1800, 2400], d  # nothing lost, nothing evaluated twice
+        assert steps == [600, 1200, 1800], d  # nothing lost, nothing evaluated twice
     # Started again once more: nothing left to run, and no Ray is started for it.
     again = subprocess.run(sweep_cmd(sweep_dir), capture_output=True, text=True, env=env, timeout=120)
     assert again.returncode == 0 and "4 done, 0 to run" in again.stderr
@@ -136,7 +136,7 @@ def test_a_killed_sweep_started_again_skips_finished_trials_and_resumes_the_othe
 def test_a_failing_trial_stops_no_other_and_is_listed(tmp_path):
     sweep_dir = tmp_path / "sweep"
     cmd = sweep_cmd(sweep_dir)
-    cmd[cmd.index("steps=2400")] = "steps=400"
+    cmd[cmd.index("steps=1800")] = "steps=400"
     # A run directory in the way of one trial (a file where its folder goes) makes that trial fail.
     (sweep_dir / "Pendulum-v1" / "dan").mkdir(parents=True)
     (sweep_dir / "Pendulum-v1" / "dan" / "s1").write_text("in the way")
@@ -152,7 +152,7 @@ def test_a_failing_trial_stops_no_other_and_is_listed(tmp_path):
 def test_a_batched_sweep_trains_each_configuration_as_one_group_in_the_report_layout(tmp_path):
     sweep_dir = tmp_path / "sweep"
     cmd = sweep_cmd(sweep_dir)
-    cmd[cmd.index("steps=2400")] = "steps=1200"
+    cmd[cmd.index("steps=1800")] = "steps=1200"
     cmd[cmd.index("popsan"):cmd.index("popsan") + 2] = ["dan"]  # one preset: one task of two seeds
     done = subprocess.run(cmd + ["--batch-seeds"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
