@@ -61,7 +61,8 @@ def test_table2_is_the_maximum_over_evaluations_of_the_seed_average(tmp_path):
     csv_lines = table2_csv(table2(groups)).splitlines()
     assert csv_lines[1] == "lisan,hopper,2,275.0,20000,30000,290.0,14.1,3781"
     md = table2_markdown(table2(groups))
-    assert "| lisan | 275.0 (2 seeds, at 20,000; paper 3,781) | -400.0 (1 seeds, at 2,000) |" in md
+    assert "| lisan | 275.0 (2 seeds, at 20,000; paper 3,781) | -400.0 (1 seed, at 2,000) |" in md
+    assert "| lisan | 290.0 ± 14.1 | -400.0 (1 seed) |" in md
     assert "| popsan | 35.0 (2 seeds, at 20,000; paper 3,772) |  |" in md
 
 

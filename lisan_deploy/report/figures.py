@@ -88,7 +88,8 @@ def neuron_figure(path: str | Path, steps: int = 200, seed: int = 0) -> None:
 def _band(ax, group: Group, label: str, color) -> None:
     steps, table = group.common()
     mean, std = table.mean(axis=0), table.std(axis=0)
-    ax.plot(steps, mean, label=f"{label} ({len(group.curves)} seeds)", color=color, lw=1.2)
+    n = len(group.curves)
+    ax.plot(steps, mean, label=f"{label} ({n} seed{'' if n == 1 else 's'})", color=color, lw=1.2)
     ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2)
 
 

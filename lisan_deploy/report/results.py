@@ -162,10 +162,15 @@ def table2_markdown(rows: list[Table2Row]) -> str:
         if r is None or r.max_average is None:
             return ""
         paper = "" if r.paper is None else f"; paper {r.paper:,}"
-        return f"{r.max_average:,.1f} ({r.seeds} seeds, at {r.at_step:,}{paper})"
+        return f"{r.max_average:,.1f} ({seeds(r)}, at {r.at_step:,}{paper})"
+
+    def seeds(r):
+        return "1 seed" if r.seeds == 1 else f"{r.seeds} seeds"
 
     def best(r):
-        return "" if r is None else f"{r.best_mean:,.1f} ± {r.best_std:,.1f}"
+        if r is None:
+            return ""
+        return f"{r.best_mean:,.1f} (1 seed)" if r.seeds == 1 else f"{r.best_mean:,.1f} ± {r.best_std:,.1f}"
 
     until = sorted({r.common_until for r in rows})
     span = f"{until[0]:,}" if len(until) == 1 else f"{until[0]:,}-{until[-1]:,}"
