@@ -13,6 +13,9 @@ A grid is plain data (a TOML or JSON file, or `lisan-sweep` flags):
     [preset_flags.dan]                         # flags for one preset, over [flags]
     actor-lr = 1e-3
 
+and, at the top, `batch_seeds = true` (or `lisan-sweep --batch-seeds`) to train each configuration's
+seeds together in one process (lisan-train --seeds; see group.py) instead of one task per seed.
+
 Each trial is one lisan-train run directory, SWEEP/<env>/<model>/s<seed>, where <model> is the preset
 followed by its axis values (`popsan,coding=pop-poisson`); the trial's `status.json` says where it
 is (pending, running, done, failed) and is rewritten atomically as it trains. The sweep directory's
