@@ -90,6 +90,23 @@ def sweep_cmd(sweep_dir):
             "--set", "hidden=32 32", "--set", "buffer-size=5000"]
 
 
+def descendants(pid: int) -> list[int]:
+    """Every process below `pid` (from /proc's parent links)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
 def resume_step(run_dir):
     import torch
 
@@ -111,11 +128,17 @@ def test_a_killed_sweep_started_again_skips_finished_trials_and_resumes_the_othe
             assert time.monotonic() < deadline, "no resume point within 5 minutes"
             time.sleep(0.5)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)
+        # Everything at once, as when the machine goes down: the driver, Ray's processes, the trials.
+        family = descendants(proc.pid)
+        for pid in [proc.pid, *family]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
         proc.wait()
+    time.sleep(1)  # the killed processes are gone before their files are read
     at_kill = {d: resume_step(d) for d in trial_dirs}
     assert any(0 < s < 1800 for s in at_kill.values())
-    time.sleep(3)  # Ray's raylet ends the dead driver's workers
     done = subprocess.run(sweep_cmd(sweep_dir), capture_output=True, text=True, env=env, timeout=400)
     assert done.returncode == 0, done.stderr
     assert "4 of 4 trials done" in done.stderr
