@@ -183,10 +183,3 @@ class EnsembleCritic(nn.Module):
             if i < last:
                 x = torch.relu(x)
         return x.view(K, per_member, B)
-
-    def member(self, k: int) -> TwinCritic:
-        critic = TwinCritic.__new__(TwinCritic)
-        nn.Module.__init__(critic)
-        critic.weights = nn.ParameterList(nn.Parameter(w[2 * k:2 * k + 2].detach().clone()) for w in self.weights)
-        critic.biases = nn.ParameterList(nn.Parameter(b[2 * k:2 * k + 2].detach().clone()) for b in self.biases)
-        return critic

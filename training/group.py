@@ -42,7 +42,7 @@ from .critic import TwinCritic
 from .ensemble import EnsembleActor, EnsembleCritic
 from .ensemble_td3 import EnsembleTD3Agent
 from .evaluate import DEAD_SAMPLE, evaluate, output_saturation
-from .train import EVAL_SEED_OFFSET, RunConfig, complete_actor_config, write_curve_csv, write_curve_plot
+from .train import EVAL_SEED_OFFSET, RunConfig, complete_actor_config, record_evaluation, write_curve_plot
 
 GROUP_FILE = "group.json"
 NEXT = "resume-next.pt"
@@ -191,19 +191,9 @@ class GroupTrainer:
             result = evaluate(actor, seat.eval_env, loop.eval_episodes, seat.seed + EVAL_SEED_OFFSET,
                               loop.eval_max_steps)
             saturation = output_saturation(actor, seat.buffer.recent_obs(DEAD_SAMPLE))
-            never, always = (None, None) if saturation is None else (round(x, 4) for x in saturation)
-            seat.history.append({
-                "step": self.step, "episodes": seat.episodes, "eval_return": result.mean,
-                "eval_return_std": result.std, "eval_length": float(result.lengths.mean()),
-                "wall_s": round(wall, 2), "steps_per_s": round(self.step / max(wall, 1e-9), 2),
-                "out_never": never, "out_always": always,
-            })
-            write_curve_csv(seat.history, seat.run_dir / "curve.csv")
             ckpt = actor_checkpoint(actor, self.env_id, self.step, seat.seed, result.mean)
-            save_torch_atomic(ckpt, seat.run_dir / "latest.pt")
-            if result.mean > seat.best_return:
-                seat.best_return = result.mean
-                save_torch_atomic(ckpt, seat.run_dir / "best.pt")
+            seat.best_return = record_evaluation(seat.run_dir, seat.history, ckpt, result, saturation,
+                                                 seat.episodes, wall, seat.best_return)
         if self.observer is not None:
             self.observer(self)
 

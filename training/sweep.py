@@ -357,8 +357,9 @@ def run_task(task_dict: dict, run_dir: str) -> dict:
     if is_group(run_dir):
         trainer = resume_group(run_dir)
     elif (run_dir / "run.json").exists():
-        if finished_step(run_dir) is not None:  # killed between its last evaluation and its status
-            write_status(run_dir, state="done", step=finished_step(run_dir))
+        final = finished_step(run_dir)
+        if final is not None:  # killed between its last evaluation and its status
+            write_status(run_dir, state="done", step=final)
             return read_status(run_dir)
         trainer = resume_run(run_dir)
     else:

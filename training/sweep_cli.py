@@ -129,10 +129,12 @@ class Display:
         self.lines = 0
         self.shown = -float("inf")
 
-    def show(self, table: str, force: bool = False) -> None:
+    def show(self, table, force: bool = False) -> None:
+        """`table`: a function returning the table, called only when it is shown (it reads every status)."""
         if self.quiet or (not force and time.monotonic() - self.shown < self.refresh):
             return
         self.shown = time.monotonic()
+        table = table()
         if self.tty and self.lines:
             sys.stderr.write(f"\x1b[{self.lines}F\x1b[J")  # back to the table's first line, clear below
         sys.stderr.write(table + "\n" + ("" if self.tty else "\n"))
@@ -215,14 +217,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                             write_status(sweep_dir / trial.name, **status)
                         except (OSError, LisanError):  # its directory is what failed
                             pass
-                display.show(progress_table(trials, sweep_dir), force=bool(done))
+                display.show(lambda: progress_table(trials, sweep_dir), force=bool(done))
         except KeyboardInterrupt:
             ray.shutdown()
             print(f"lisan-sweep: interrupted; start it again (lisan-sweep {sweep_dir}) to resume", file=sys.stderr)
             return 130
         ray.shutdown()
     elif not args.quiet:
-        display.show(progress_table(trials, sweep_dir), force=True)
+        display.show(lambda: progress_table(trials, sweep_dir), force=True)
     ok = len(trials) - len(failures)
     print(f"lisan-sweep: {ok} of {len(trials)} {'tasks' if grid.batch_seeds else 'trials'} done in {sweep_dir}",
           file=sys.stderr)

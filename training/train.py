@@ -323,20 +323,30 @@ class Trainer:
         saturation = output_saturation(actor, self.buffer.recent_obs(DEAD_SAMPLE))
         actor.train()
         wall = self.wall_offset + time.perf_counter() - self.start_time
-        never, always = (None, None) if saturation is None else (round(x, 4) for x in saturation)
-        self.history.append({
-            "step": self.step, "episodes": self.episodes, "eval_return": result.mean,
-            "eval_return_std": result.std, "eval_length": float(result.lengths.mean()),
-            "wall_s": round(wall, 2), "steps_per_s": round(self.step / max(wall, 1e-9), 2),
-            "out_never": never, "out_always": always,
-        })
-        write_curve_csv(self.history, self.run_dir / "curve.csv")
         ckpt = actor_checkpoint(actor, self.env_id, self.step, loop.seed, result.mean,
                                 fixed_point=None if ft is None else ft.fixed_point)
-        save_torch_atomic(ckpt, self.run_dir / "latest.pt")
-        if result.mean > self.best_return:
-            self.best_return = result.mean
-            save_torch_atomic(ckpt, self.run_dir / "best.pt")
+        self.best_return = record_evaluation(self.run_dir, self.history, ckpt, result, saturation,
+                                             self.episodes, wall, self.best_return)
+
+
+def record_evaluation(run_dir: Path, history: list[dict], ckpt: dict, result, saturation, episodes: int,
+                      wall: float, best_return: float) -> float:
+    """An evaluation into a run folder: its row appended to `history` and curve.csv, the checkpoint as
+    latest.pt (and best.pt when it beats `best_return`). Returns the best return so far."""
+    never, always = (None, None) if saturation is None else (round(x, 4) for x in saturation)
+    step = ckpt["step"]
+    history.append({
+        "step": step, "episodes": episodes, "eval_return": result.mean,
+        "eval_return_std": result.std, "eval_length": float(result.lengths.mean()),
+        "wall_s": round(wall, 2), "steps_per_s": round(step / max(wall, 1e-9), 2),
+        "out_never": never, "out_always": always,
+    })
+    write_curve_csv(history, run_dir / "curve.csv")
+    save_torch_atomic(ckpt, run_dir / "latest.pt")
+    if result.mean > best_return:
+        save_torch_atomic(ckpt, run_dir / "best.pt")
+        return result.mean
+    return best_return
 
 
 def write_curve_csv(history: list[dict], path: Path) -> None:

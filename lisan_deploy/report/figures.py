@@ -93,6 +93,14 @@ def _band(ax, group: Group, label: str, color) -> None:
     ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2)
 
 
+def _label_panel(ax, title: str) -> None:
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return (mean over seeds ± std)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+
+
 def curves_figure(groups: list[Group], path: str | Path, title: str) -> None:
     """One panel per environment, one curve per model: mean over seeds with a +- std band (Fig. 4)."""
     envs = list(dict.fromkeys(g.env for g in groups))
@@ -103,11 +111,7 @@ def curves_figure(groups: list[Group], path: str | Path, title: str) -> None:
         for g in groups:
             if g.env == env:
                 _band(ax, g, g.model, f"C{models.index(g.model) % 10}")
-        ax.set_title(f"{title}: {env}", fontsize=9)
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel("evaluation return (mean over seeds ± std)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        _label_panel(ax, f"{title}: {env}")
     save_figure(fig, path)
 
 
@@ -131,10 +135,6 @@ def codings_figure(groups: list[Group], path: str | Path) -> bool:
     for ax, ((env, rest), members) in zip(axes[0], panels.items()):
         for i, g in enumerate(members):
             _band(ax, g, f"coding {g.axes['coding']}", f"C{i}")
-        ax.set_title(f"Input codings: {rest} on {env}", fontsize=9)
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel("evaluation return (mean over seeds ± std)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        _label_panel(ax, f"Input codings: {rest} on {env}")
     save_figure(fig, path)
     return True
