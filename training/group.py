@@ -39,6 +39,7 @@ from .actor import build_actor
 from .buffer import Batch, ReplayBuffer
 from .checkpoint import actor_checkpoint, load_torch_file, save_torch_atomic
 from .critic import TwinCritic
+from .denormals import flushed_denormals, start_workers_flushed
 from .ensemble import EnsembleActor, EnsembleCritic
 from .ensemble_td3 import EnsembleTD3Agent
 from .evaluate import DEAD_SAMPLE, evaluate, output_saturation
@@ -79,6 +80,7 @@ class GroupTrainer:
         loop = run.loop
         if loop.threads:
             torch.set_num_threads(loop.threads)
+        start_workers_flushed()
         self.env_id = resolve_env_id(loop.env)
         actors, critics, self.seats = [], [], []
         for seed in self.seeds:
@@ -179,8 +181,9 @@ class GroupTrainer:
         if self.seats[0].buffer.size < td3.batch_size:
             return
         if self.step >= td3.first_update and self.step % td3.update_every == 0:
-            for _ in range(td3.update_every):
-                self.agent.update(stack_batches([s.buffer.sample(td3.batch_size, s.rng) for s in self.seats]))
+            with flushed_denormals():
+                for _ in range(td3.update_every):
+                    self.agent.update(stack_batches([s.buffer.sample(td3.batch_size, s.rng) for s in self.seats]))
 
     def evaluate_and_save(self) -> None:
         loop = self.run.loop

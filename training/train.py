@@ -36,6 +36,7 @@ from lisan_deploy.errors import LisanError, shorten
 from .actor import build_actor
 from .buffer import ReplayBuffer
 from .checkpoint import actor_checkpoint, load_torch_file, save_torch_atomic
+from .denormals import flushed_denormals, start_workers_flushed
 from .evaluate import DEAD_SAMPLE, evaluate, evaluate_policy, output_saturation
 from .finetune import (FineTuneConfig, FineTuneMethod, IntegerBehaviour, Source, distill_update, integer_engine,
                        teacher_of)
@@ -110,6 +111,7 @@ class Trainer:
         loop = run.loop
         if loop.threads:
             torch.set_num_threads(loop.threads)
+        start_workers_flushed()
         self.env_id = resolve_env_id(loop.env)
         torch.manual_seed(loop.seed)
         self.env = make_env(self.env_id, seed=loop.seed)
@@ -302,13 +304,17 @@ class Trainer:
             return
         if ft is None:
             if self.step >= td3.first_update and self.step % td3.update_every == 0:
-                for _ in range(td3.update_every):
-                    self.agent.update(self.buffer.sample(td3.batch_size, self.rng))
+                with flushed_denormals():
+                    for _ in range(td3.update_every):
+                        self.agent.update(self.buffer.sample(td3.batch_size, self.rng))
         elif ft.method is FineTuneMethod.DISTILL:
-            distill_update(self.agent, self.buffer.sample(td3.batch_size, self.rng).obs, self.teacher, ft.fixed_point)
+            with flushed_denormals():
+                distill_update(self.agent, self.buffer.sample(td3.batch_size, self.rng).obs, self.teacher,
+                               ft.fixed_point)
         else:
             critic_only = self.warm_critics and self.step <= ft.critic_warmup
-            self.agent.update(self.buffer.sample(td3.batch_size, self.rng), critic_only=critic_only)
+            with flushed_denormals():
+                self.agent.update(self.buffer.sample(td3.batch_size, self.rng), critic_only=critic_only)
 
     def evaluate_and_save(self) -> None:
         loop, ft = self.run.loop, self.fine_tune
