@@ -11,14 +11,15 @@ import torch
 
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint.reset import Reset
-from lisan_deploy.report.figures import fig2_inputs, simulate
+from lisan_deploy.report.figures import coding_groups, fig2_inputs, simulate
 from lisan_deploy.report.results import read_sweep, table2, table2_csv, table2_markdown
 
 HEADER = "step,episodes,eval_return,eval_return_std,eval_length,wall_s,steps_per_s,out_never,out_always\n"
 
 
-def make_sweep(root, curves):
-    """curves: {(model, env, seed): [(step, return), ...]}; models may carry a coding axis."""
+def make_sweep(root, curves, codings=None):
+    """curves: {(model, env, seed): [(step, return), ...]}; models may carry a coding axis. codings:
+    {model: the coding its run.json records} (no run.json for the others)."""
     trials = []
     for (model, env, seed), points in curves.items():
         preset, *axes = model.split(",")
@@ -27,6 +28,8 @@ def make_sweep(root, curves):
                        "axes": [a.split("=") for a in axes], "argv": []})
         d = root / name
         d.mkdir(parents=True)
+        if model in (codings or {}):
+            (d / "run.json").write_text(json.dumps({"actor": {"coding": codings[model]}}))
         if points is not None:
             (d / "curve.csv").write_text(HEADER + "".join(f"{s},0,{r},0,0,0,0,,\n" for s, r in points))
     (root / "sweep.json").write_text(json.dumps({"format": "lisan-sweep", "version": 1, "grid": {}, "trials": trials}))
@@ -86,6 +89,21 @@ def test_lisan_report_writes_the_table_and_figures(tmp_path):
     empty = subprocess.run([sys.executable, "-m", "lisan_deploy.report.cli", str(tmp_path)], capture_output=True,
                            text=True)
     assert empty.returncode == 2 and "no sweep" in empty.stderr and empty.stderr.count("\n") == 1
+
+
+def test_fig5_compares_a_coding_axis_with_the_presets_own_coding(tmp_path):
+    point = [(10000, 1.0)]
+    make_sweep(tmp_path, {("popsan", "hopper", 0): point, ("popsan,coding=pop-poisson", "hopper", 0): point,
+                          ("popsan,recipe=popsan", "hopper", 0): point, ("lisan", "hopper", 0): point,
+                          ("dan", "hopper", 0): point},
+               codings={"popsan": "pop-det", "popsan,recipe=popsan": "pop-poisson", "lisan": "pop-det"})
+    groups, _ = read_sweep(tmp_path)
+    panels = coding_groups(groups)
+    # popsan's own pop-det (from its run.json) against the axis's pop-poisson; the recipe run differs in
+    # more than its coding, lisan has one coding only, dan's run records none.
+    assert list(panels) == [("hopper", "popsan")]
+    assert [(g.model, g.coding) for g in panels["hopper", "popsan"]] == [("popsan", "pop-det"),
+                                                                       ("popsan,coding=pop-poisson", "pop-poisson")]
 
 
 def test_a_sweep_without_evaluations_is_refused(tmp_path):

@@ -116,13 +116,14 @@ def curves_figure(groups: list[Group], path: str | Path, title: str) -> None:
 
 
 def coding_groups(groups: list[Group]) -> dict[tuple[str, str], list[Group]]:
-    """(env, model without its coding) -> the groups that differ only in the coding axis."""
+    """(env, model without its coding) -> the groups that differ only in their input coding, whether a
+    coding axis or the preset's own coding set it."""
     by = {}
     for g in groups:
-        if "coding" in g.axes:
+        if g.coding is not None:
             rest = ",".join([g.preset, *(f"{k}={v}" for k, v in g.axes.items() if k != "coding")])
             by.setdefault((g.env, rest), []).append(g)
-    return {k: v for k, v in by.items() if len(v) > 1}
+    return {k: v for k, v in by.items() if len({g.coding for g in v}) > 1}
 
 
 def codings_figure(groups: list[Group], path: str | Path) -> bool:
@@ -134,7 +135,7 @@ def codings_figure(groups: list[Group], path: str | Path) -> bool:
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.8), squeeze=False)
     for ax, ((env, rest), members) in zip(axes[0], panels.items()):
         for i, g in enumerate(members):
-            _band(ax, g, f"coding {g.axes['coding']}", f"C{i}")
+            _band(ax, g, f"coding {g.coding}", f"C{i}")
         _label_panel(ax, f"Input codings: {rest} on {env}")
     save_figure(fig, path)
     return True

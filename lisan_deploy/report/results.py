@@ -51,6 +51,7 @@ class Group:
     preset: str
     axes: dict
     curves: list[Curve]
+    coding: str | None = None  # the input coding its runs trained with (run.json), where known
 
     def common(self) -> tuple[np.ndarray, np.ndarray]:
         """The steps every seed has evaluated, and the returns there: (steps,), (seeds, steps)."""
@@ -83,6 +84,14 @@ def read_curve(path: Path, seed: int) -> Curve | None:
     return Curve(seed, steps[order], np.array([float(r["eval_return"]) for r in rows])[order])
 
 
+def run_coding(run_dir: Path) -> str | None:
+    """The input coding a run trained with (its run.json), or None where that is not readable."""
+    try:
+        return str(json.loads((run_dir / "run.json").read_text())["actor"]["coding"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def read_sweep(sweep_dir: str | Path) -> tuple[list[Group], list[str]]:
     """The sweep's groups (in the grid's order) and the trials that have no evaluation yet."""
     sweep_dir = Path(sweep_dir)
@@ -106,7 +115,9 @@ def read_sweep(sweep_dir: str | Path) -> tuple[list[Group], list[str]]:
             continue
         key = (t["model"], t["env"])
         if key not in groups:
-            groups[key] = Group(t["model"], t["env"], t["preset"], dict(t["axes"]), [])
+            axes = dict(t["axes"])
+            groups[key] = Group(t["model"], t["env"], t["preset"], axes, [],
+                                run_coding(sweep_dir / t["name"]) or axes.get("coding"))
         groups[key].curves.append(curve)
     return list(groups.values()), missing
 
