@@ -202,3 +202,25 @@ def test_sigterm_ends_a_sweep_as_ctrl_c_does(tmp_path):
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted; start it again" in err, err
+
+
+def test_time_left_is_the_steps_left_at_the_running_trials_median_rate():
+    from lisan_deploy.training.sweep import Task, Trial
+    from lisan_deploy.training.sweep_cli import time_left
+
+    tasks = [Task((Trial("hopper", p, 0, (), ()),), False) for p in ("lisan", "popsan", "popsan-sr", "dan", "pendulum")]
+    statuses = [{"state": "done", "step": 300_000, "steps_per_s": 10.0},
+                {"state": "running", "step": 100_000, "steps_per_s": 100.0},
+                {"state": "running", "step": 250_000, "steps_per_s": 300.0},
+                {"state": "pending"},
+                {"state": "failed", "step": 60_000, "steps_per_s": 50.0}]
+    totals = {t.name: 300_000 for t in tasks}
+    # Left: 200k + 50k + 300k + 240k = 790k steps at 200 steps/s (median of the running 100 and 300), 2 at a time.
+    line = time_left(tasks, statuses, totals, at_a_time=2)
+    assert line == f"790,000 steps left in 4 trials: about {790_000 / 200 / 2 / 3600:.1f} h at 200 steps/s a trial, " \
+                   "2 at a time (an estimate)"
+    # More slots than trials left: the trials left; nothing running: every measured trial's rate (the failed one's 50).
+    assert time_left(tasks[3:], statuses[3:], totals, at_a_time=8) == (
+        f"540,000 steps left in 2 trials: about {540_000 / 50 / 2 / 3600:.1f} h at 50 steps/s a trial, 2 at a time "
+        "(an estimate)")
+    assert time_left(tasks[:1], statuses[:1], totals, at_a_time=2) is None  # nothing left

@@ -215,17 +215,20 @@ def trial_args(trial: Trial | Task, run_dir: Path) -> tuple[argparse.Namespace, 
         raise LisanError(f"trial {trial.name}: {exc}") from None
 
 
-def check_trials(trials: list[Trial | Task], sweep_dir: Path) -> None:
+def check_trials(trials: list[Trial | Task], sweep_dir: Path) -> dict[str, int]:
     """Refuse the grid before anything runs: every trial's flags parse and its configuration is valid
-    (presets, environments, every value checked as lisan-train checks it)."""
+    (presets, environments, every value checked as lisan-train checks it). Returns each trial's total
+    environment steps, by name."""
     from .cli import run_config
 
+    totals = {}
     for trial in trials:
         args, argv = trial_args(trial, sweep_dir / trial.name)
         try:
-            run_config(args, argv)
+            totals[trial.name] = run_config(args, argv).loop.total_steps
         except LisanError as exc:
             raise LisanError(f"trial {trial.name}: {exc}") from None
+    return totals
 
 
 # -- the sweep directory -----------------------------------------------------------------------------

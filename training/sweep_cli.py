@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -108,15 +109,38 @@ def fmt(value, spec: str) -> str:
     return "" if value is None else format(value, spec)
 
 
-def progress_table(trials: list[Task], sweep_dir: Path) -> str:
+def progress_table(trials: list[Task], sweep_dir: Path, totals: dict[str, int] | None = None,
+                   at_a_time: int | None = None) -> str:
+    """One line per trial; with `totals` (each trial's steps) and `at_a_time` (trials in parallel), a
+    last line estimating the time left."""
     width = max(len(t.name) for t in trials)
     lines = [f"{'trial':<{width}}  {'state':<8} {'step':>9} {'of':>9} {'last eval':>10} {'best eval':>10} {'steps/s':>8}"]
-    for t in trials:
-        s = read_status(sweep_dir / t.name)
+    statuses = [read_status(sweep_dir / t.name) for t in trials]
+    for t, s in zip(trials, statuses):
         lines.append(f"{t.name:<{width}}  {s['state']:<8} {fmt(s.get('step'), 'd'):>9} {fmt(s.get('total'), 'd'):>9} "
                      f"{fmt(s.get('last'), '.1f'):>10} {fmt(s.get('best'), '.1f'):>10} "
                      f"{fmt(s.get('steps_per_s'), '.1f'):>8}")
+    if totals and at_a_time:
+        left = time_left(trials, statuses, totals, at_a_time)
+        if left is not None:
+            lines.append(left)
     return "\n".join(lines)
+
+
+def time_left(trials: list[Task], statuses: list[dict], totals: dict[str, int], at_a_time: int) -> str | None:
+    """`N steps left in M trials, about H h ...`: the steps left at the running trials' median rate
+    (every measured trial's where none runs), `at_a_time` trials at once. None with nothing measured."""
+    left = {t.name: totals[t.name] - (s.get("step") or 0) for t, s in zip(trials, statuses)
+            if s["state"] != "done" and t.name in totals}
+    left = {name: steps for name, steps in left.items() if steps > 0}
+    running = [s["steps_per_s"] for s in statuses if s["state"] == "running" and s.get("steps_per_s")]
+    rates = running or [s["steps_per_s"] for s in statuses if s.get("steps_per_s")]
+    if not left or not rates:
+        return None
+    rate = statistics.median(rates)
+    hours = sum(left.values()) / rate / min(at_a_time, len(left)) / 3600
+    return (f"{sum(left.values()):,} steps left in {len(left)} trial{'s' * (len(left) > 1)}: about {hours:.1f} h at "
+            f"{rate:.0f} steps/s a trial, {min(at_a_time, len(left))} at a time (an estimate)")
 
 
 class Display:
@@ -175,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     grid = grid_from_args(args)
     grid, all_trials = open_sweep(sweep_dir, grid, args.extend)
     trials = make_tasks(all_trials, grid.batch_seeds)
-    check_trials(trials, sweep_dir)
+    totals = check_trials(trials, sweep_dir)
     save_sweep(sweep_dir, grid, all_trials)
     pending = [t for t in trials if read_status(sweep_dir / t.name)["state"] != "done"]
     # Seed by seed: a sweep cut short has every model at its first seeds rather than some at all of theirs.
@@ -195,6 +219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .sweep import run_task
 
         remote = ray.remote(num_cpus=args.cpus_per_trial, max_retries=0)(run_task)
+        at_a_time = max(1, int(ray.cluster_resources().get("CPU", 1) // args.cpus_per_trial))
         for t in pending:  # an earlier sweep's failed or cut trial: pending again until it starts
             status = read_status(sweep_dir / t.name)
             if status["state"] in ("failed", "running"):  # running: a driver that died left it
@@ -217,7 +242,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             write_status(sweep_dir / trial.name, **status)
                         except (OSError, LisanError):  # its directory is what failed
                             pass
-                display.show(lambda: progress_table(trials, sweep_dir), force=bool(done))
+                display.show(lambda: progress_table(trials, sweep_dir, totals, at_a_time), force=bool(done))
         except KeyboardInterrupt:
             ray.shutdown()
             print(f"lisan-sweep: interrupted; start it again (lisan-sweep {sweep_dir}) to resume", file=sys.stderr)
