@@ -95,3 +95,25 @@ def test_bench_recurrence_refuses_a_kernel_that_computes_something_else(tmp_path
     monkeypatch.setattr(bench_recurrence, "build_other", lambda _: ShiftedThreshold(bench_training.native_recurrence()))
     with pytest.raises(SystemExit, match="against forward differs"):
         bench_recurrence.main(["--repeats", "1", "--calls", "1", "--batch", "3", "--against", str(other)])
+
+
+def test_bench_denormals_counts_the_denormal_moments_of_a_resume_point(tmp_path):
+    import bench_denormals
+    from lisan_deploy.config import preset_config
+    from lisan_deploy.training.td3 import TD3Config
+    from lisan_deploy.training.train import LoopConfig, RunConfig, start_run
+
+    run = RunConfig(preset_config("popsan", hidden=(16, 16)),
+                    TD3Config(start_steps=100, critic_hidden=(16, 16), buffer_size=1000),
+                    LoopConfig(env="Pendulum-v1", total_steps=600, eval_every=200, eval_episodes=1, threads=1))
+    start_run(tmp_path / "run", run).train(progress=False)
+    path = tmp_path / "run" / "resume.pt"
+    state = torch.load(path, weights_only=True)
+    moments = [t for s in state["actor_opt"]["state"].values() for k, t in s.items() if k != "step"]
+    total = sum(t.numel() for t in moments)
+    moments[0].view(-1)[:5] = torch.tensor([1], dtype=torch.int32).view(torch.float32)  # 2^-149
+    moments[0].view(-1)[5] = 2.0 ** -126  # the smallest normal number: not counted
+    torch.save(state, path)
+    result = bench_denormals.measure(tmp_path / "run", updates=2, repeats=1)
+    assert result["denormal_share"]["actor"] == 5 / total
+    assert result["ieee_ms"] > 0 and result["flushed_ms"] > 0 and result["step"] >= 400

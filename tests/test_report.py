@@ -4,6 +4,7 @@ neuron simulation against the training code's own recurrence."""
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -127,3 +128,19 @@ def test_fig2_simulation_is_the_training_recurrence(reset, lateral):
     assert np.array_equal(spikes, ref_s[:, 0].numpy())
     assert np.array_equal(volts, ref_v[:, 0].numpy())
     assert 0 < spikes.mean() < 1  # the drive makes the neurons fire some of the time
+
+
+def test_a_sweep_record_without_weights_reports_the_same_table(tmp_path):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import sweep_record
+
+    sweep = tmp_path / "sweep"
+    make_sweep(sweep, CURVES, codings={"lisan": "pop-det"})
+    (sweep / "hopper/lisan/s0/resume.pt").write_bytes(b"weights")
+    record = tmp_path / "record"
+    assert sweep_record.copy_record(sweep, record) == 1 + 5 + 3  # sweep.json, 5 curves, 3 run.json (lisan)
+    assert not (record / "hopper/lisan/s0/resume.pt").exists()
+    assert table2_markdown(table2(read_sweep(record)[0])) == table2_markdown(table2(read_sweep(sweep)[0]))
+    assert sweep_record.copy_record(sweep, record) == 9  # an earlier record is updated
+    with pytest.raises(LisanError, match="holds no sweep record"):
+        sweep_record.copy_record(sweep, sweep / "hopper")
