@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import textwrap
@@ -19,6 +18,7 @@ import time
 import pytest
 
 from _lisan_run_common import ROOT
+from _processes import kill_family
 
 pytestmark = pytest.mark.skipif(shutil.which(os.environ.get("CXX", "c++")) is None, reason="no C++ compiler")
 
@@ -75,7 +75,7 @@ def test_a_builder_killed_mid_build_leaves_nothing_to_wait_on(tmp_path):
         time.sleep(0.5)
         assert list(cache.glob("**/lock")), "torch's build lock should be held by the hanging build"
     finally:
-        os.killpg(builder.pid, signal.SIGKILL)  # this test's own builder and its compiler children: kill -9
+        kill_family(builder.pid)  # this test's own builder, ninja and the hanging compiler: kill -9
         builder.communicate()
 
     # The next build neither waits on the dead one's lock nor finds a half-built folder.

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from _processes import kill_family
 from lisan_deploy.errors import LisanError
 from lisan_deploy.cli import parse_seeds
 from lisan_deploy.training.sweep import Grid, check_trials, open_sweep, read_status, save_sweep
@@ -90,23 +91,6 @@ def sweep_cmd(sweep_dir):
             "--set", "hidden=32 32", "--set", "buffer-size=5000"]
 
 
-def descendants(pid: int) -> list[int]:
-    """Every process below `pid` (from /proc's parent links)."""
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
-    out, todo = [], [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            out.append(child)
-            todo.append(child)
-    return out
-
-
 def resume_step(run_dir):
     import torch
 
@@ -128,13 +112,7 @@ def test_a_killed_sweep_started_again_skips_finished_trials_and_resumes_the_othe
             assert time.monotonic() < deadline, "no resume point within 5 minutes"
             time.sleep(0.5)
     finally:
-        # Everything at once, as when the machine goes down: the driver, Ray's processes, the trials.
-        family = descendants(proc.pid)
-        for pid in [proc.pid, *family]:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        kill_family(proc.pid)  # the driver, Ray's processes, the trials
         proc.wait()
     time.sleep(1)  # the killed processes are gone before their files are read
     at_kill = {d: resume_step(d) for d in trial_dirs}
