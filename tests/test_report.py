@@ -144,3 +144,19 @@ def test_a_sweep_record_without_weights_reports_the_same_table(tmp_path):
     assert sweep_record.copy_record(sweep, record) == 9  # an earlier record is updated
     with pytest.raises(LisanError, match="holds no sweep record"):
         sweep_record.copy_record(sweep, sweep / "hopper")
+
+
+def test_the_output_population_table_counts_dead_evaluations(tmp_path):
+    from lisan_deploy.report.results import population, population_markdown
+
+    make_sweep(tmp_path, {("popsan", "hopper", 0): [(10000, 1.0)], ("popsan", "hopper", 1): [(10000, 1.0)],
+                          ("dan", "hopper", 0): [(10000, 1.0)]})
+    rows = {0: [(10000, "0.1", "0.0"), (20000, "0.5333", "0.4667"), (30000, "0.6", "0.4")],  # dead, dead
+            1: [(10000, "0.2", "0.1"), (20000, "0.3", "0.6667")]}   # 0.9667: one neuron of 30 alive
+    for seed, evals in rows.items():
+        (tmp_path / f"hopper/popsan/s{seed}/curve.csv").write_text(
+            HEADER + "".join(f"{s},0,1.0,0,0,0,0,{never},{always}\n" for s, never, always in evals))
+    (row,) = population(read_sweep(tmp_path)[0])  # dan records no output population
+    assert (row.model, row.seeds, row.dead, row.evaluations) == ("popsan", 2, 2, 5)
+    assert row.silent == pytest.approx((0.6 + 0.3) / 2) and row.saturated == pytest.approx((0.4 + 0.6667) / 2)
+    assert "| popsan | 45.0% / 53.3%; dead at 2 of 5 evaluations |" in population_markdown([row])

@@ -20,7 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="lisan-report",
         description="Report a lisan-sweep: Table 2 as the LISAN paper defines it (per model and environment, the "
                     "maximum over evaluations of the return averaged over seeds; and each seed's best, mean +- std) "
-                    "as Markdown and CSV, learning curves with a std band per environment (Fig. 4), the input "
+                    "as Markdown and CSV, the spiking actors' output population (silent and saturated neurons, evaluations "
+                    "at which it was dead) in the Markdown, learning curves with a std band per environment (Fig. 4), the input "
                     "codings where the grid has a coding axis (Fig. 5), and Fig. 2 (LIF against LISN dynamics). "
                     "Reports a sweep still running over the steps all its seeds have reached.",
         epilog=examples("lisan-report runs/table2                  # into runs/table2/report/",
@@ -57,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         neuron_figure(args.neurons)
     if args.sweep_dir is None:
         return 0
-    from .results import read_sweep, table2, table2_csv, table2_markdown
+    from .results import population, population_markdown, read_sweep, table2, table2_csv, table2_markdown
 
     groups, missing = read_sweep(args.sweep_dir)
     if not groups:
@@ -68,6 +69,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_text_atomic(out / MARKER, "lisan-report writes this folder's files\n")
     rows = table2(groups)
     markdown = table2_markdown(rows)
+    outputs = population_markdown(population(groups))
+    if outputs:
+        markdown += "\n" + outputs
     write_text_atomic(out / "table2.md", markdown)
     write_text_atomic(out / "table2.csv", table2_csv(rows))
     curves_figure(groups, out / "curves.png", "Learning curves")

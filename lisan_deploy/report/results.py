@@ -40,6 +40,9 @@ class Curve:
     seed: int
     steps: np.ndarray
     returns: np.ndarray
+    # Shares of output neurons silent / firing at every timestep at each evaluation (NaN: not recorded).
+    silent: np.ndarray | None = None
+    saturated: np.ndarray | None = None
 
 
 @dataclass
@@ -81,7 +84,11 @@ def read_curve(path: Path, seed: int) -> Curve | None:
         return None
     steps = np.array([int(r["step"]) for r in rows])
     order = np.argsort(steps, kind="stable")
-    return Curve(seed, steps[order], np.array([float(r["eval_return"]) for r in rows])[order])
+
+    def column(name: str) -> np.ndarray:
+        return np.array([float(r.get(name) or "nan") for r in rows])[order]
+
+    return Curve(seed, steps[order], column("eval_return"), column("out_never"), column("out_always"))
 
 
 def run_coding(run_dir: Path) -> str | None:
@@ -189,3 +196,60 @@ def table2_markdown(rows: list[Table2Row]) -> str:
             f"over seeds; evaluations up to step {span}, each the mean of the run's evaluation episodes):\n\n"
             + grid(paper_figure)
             + "\nEach seed's best evaluation, mean ± std over seeds (sample std):\n\n" + grid(best))
+
+
+# Every output neuron silent or saturated, up to the 4-decimal rounding of curve.csv (a live neuron in a
+# population of up to 1,000 leaves at least 0.001).
+DEAD = 1 - 2e-4
+
+
+@dataclass
+class PopulationRow:
+    """The output population of one model on one environment: its shares of silent and saturated neurons
+    at each seed's last evaluation (means over seeds), and at how many evaluations it was dead (every
+    output neuron silent or saturated: the decoder sees the same rates, so the actor gives the same
+    action, whatever the observation)."""
+
+    model: str
+    env: str
+    seeds: int
+    silent: float
+    saturated: float
+    dead: int
+    evaluations: int
+
+
+def population(groups: list[Group]) -> list[PopulationRow]:
+    """One row per group whose curves record the output population (spiking actors)."""
+    rows = []
+    for g in groups:
+        recorded = [(c.silent[ok], c.saturated[ok]) for c in g.curves if c.silent is not None
+                    for ok in [~(np.isnan(c.silent) | np.isnan(c.saturated))] if ok.any()]
+        if not recorded:
+            continue
+        rows.append(PopulationRow(g.model, g.env, len(recorded),
+                                  float(np.mean([never[-1] for never, _ in recorded])),
+                                  float(np.mean([always[-1] for _, always in recorded])),
+                                  int(sum(((never + always) >= DEAD).sum() for never, always in recorded)),
+                                  int(sum(len(never) for never, _ in recorded))))
+    return rows
+
+
+def population_markdown(rows: list[PopulationRow]) -> str:
+    """Models x environments: silent / saturated at the last evaluation, and the dead evaluations."""
+    if not rows:
+        return ""
+    models = list(dict.fromkeys(r.model for r in rows))
+    envs = list(dict.fromkeys(r.env for r in rows))
+    cell = {(r.model, r.env): r for r in rows}
+
+    def text(r):
+        if r is None:
+            return ""
+        return f"{r.silent:.1%} / {r.saturated:.1%}; dead at {r.dead} of {r.evaluations} evaluations"
+
+    return ("Output population: shares of output neurons silent / firing at every timestep (on the last 1,000 "
+            "stored observations) at each seed's last evaluation, mean over seeds; dead: every output neuron "
+            "silent or saturated, so that the actor gives one and the same action on all of them:\n\n"
+            "| model | " + " | ".join(envs) + " |\n|---|" + "---|" * len(envs) + "\n"
+            + "".join("| " + m + " | " + " | ".join(text(cell.get((m, e))) for e in envs) + " |\n" for m in models))
