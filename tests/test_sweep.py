@@ -202,3 +202,22 @@ def test_time_left_is_the_steps_left_at_the_running_trials_median_rate():
         f"540,000 steps left in 2 trials: about {540_000 / 50 / 2 / 3600:.1f} h at 50 steps/s a trial, 2 at a time "
         "(an estimate)")
     assert time_left(tasks[:1], statuses[:1], totals, at_a_time=2) is None  # nothing left
+
+
+def test_a_trial_killed_after_its_last_evaluation_is_done_with_its_curves_figures(tmp_path):
+    from lisan_deploy.training.sweep import Task, run_task
+
+    (trial,) = grid(presets=["dan"], seeds=[0], flags={"steps": 400, "eval-every": 200, "eval-episodes": 1,
+                                                     "start-steps": 100, "hidden": [16, 16]}).trials()
+    run_dir = tmp_path / trial.name
+    task = Task((trial,), False)
+    first = run_task(task.to_dict(), str(run_dir))
+    assert first["state"] == "done" and first["step"] == 400
+    (run_dir / "status.json").unlink()  # as if killed between its last evaluation and its status
+    latest = (run_dir / "latest.pt").stat().st_mtime_ns
+    again = run_task(task.to_dict(), str(run_dir))
+    returns = [float(line.split(",")[2]) for line in (run_dir / "curve.csv").read_text().splitlines()[1:]]
+    assert len(returns) == 2
+    assert {k: again[k] for k in ("state", "step", "total", "last", "best")} == {
+        "state": "done", "step": 400, "total": 400, "last": returns[-1], "best": max(returns)}
+    assert (run_dir / "latest.pt").stat().st_mtime_ns == latest  # nothing trained again
