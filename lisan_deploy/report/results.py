@@ -193,7 +193,8 @@ def table2_markdown(rows: list[Table2Row]) -> str:
     until = sorted({r.common_until for r in rows})
     span = f"{until[0]:,}" if len(until) == 1 else f"{until[0]:,}-{until[-1]:,}"
     return ("Maximum average return (Table 2's definition: the maximum over evaluations of the return averaged "
-            f"over seeds; evaluations up to step {span}, each the mean of the run's evaluation episodes):\n\n"
+            f"over seeds; evaluations up to step {span}, each the mean of the run's evaluation episodes; the paper's "
+            "figures are over 10 seeds and 1M steps):\n\n"
             + grid(paper_figure)
             + "\nEach seed's best evaluation, mean ± std over seeds (sample std):\n\n" + grid(best))
 
