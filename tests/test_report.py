@@ -160,3 +160,16 @@ def test_the_output_population_table_counts_dead_evaluations(tmp_path):
     assert (row.model, row.seeds, row.dead, row.evaluations) == ("popsan", 2, 2, 5)
     assert row.silent == pytest.approx((0.6 + 0.3) / 2) and row.saturated == pytest.approx((0.4 + 0.6667) / 2)
     assert "| popsan | 45.0% / 53.3%; dead at 2 of 5 evaluations |" in population_markdown([row])
+
+
+def test_finished_only_leaves_out_trials_not_done(tmp_path):
+    make_sweep(tmp_path, CURVES)
+    for name, state in (("hopper/lisan/s0", "done"), ("hopper/lisan/s1", "running"), ("hopper/popsan/s0", "done")):
+        (tmp_path / name / "status.json").write_text(json.dumps({"state": state}))
+    groups, left_out = read_sweep(tmp_path, finished_only=True)
+    assert [(g.model, g.env, [c.seed for c in g.curves]) for g in groups] == [("lisan", "hopper", [0]),
+                                                                             ("popsan", "hopper", [0])]
+    assert left_out == ["hopper/lisan/s1", "hopper/popsan/s1", "hopper/popsan/s2", "Pendulum-v1/lisan/s0"]
+    (tmp_path / "hopper/lisan/status.json").write_text(json.dumps({"state": "done"}))  # batched: the group's
+    (tmp_path / "hopper/lisan/s1/status.json").unlink()
+    assert [len(g.curves) for g in read_sweep(tmp_path, finished_only=True)[0]] == [2, 1]

@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "Reports a sweep still running over the steps all its seeds have reached.",
         epilog=examples("lisan-report runs/table2                  # into runs/table2/report/",
                         "lisan-report runs/table2 --out docs/table2",
+                        "lisan-report runs/table2 --finished      # a running sweep: finished trials only",
                         "lisan-report --neurons fig2.png           # Fig. 2 alone: no sweep needed"),
         formatter_class=HelpFormatter)
     add_version(p)
@@ -33,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="folder for the report (default SWEEP_DIR/report)")
     p.add_argument("--neurons", metavar="PNG", default=None, help="write Fig. 2 to PNG (with or without a sweep)")
     p.add_argument("--force", action="store_true", help="replace report files in an --out folder made by hand")
+    p.add_argument("--finished", action="store_true",
+                   help="report finished trials only (a running sweep's table then has no seed cut short)")
     p.add_argument("--quiet", action="store_true", help="print nothing (the files are still written)")
     return p
 
@@ -60,9 +63,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     from .results import population, population_markdown, read_sweep, table2, table2_csv, table2_markdown
 
-    groups, missing = read_sweep(args.sweep_dir)
+    groups, missing = read_sweep(args.sweep_dir, finished_only=args.finished)
     if not groups:
-        raise LisanError(f"{args.sweep_dir}: no trial has an evaluation yet ({len(missing)} trials)")
+        what = "is finished" if args.finished else "has an evaluation"
+        raise LisanError(f"{args.sweep_dir}: no trial {what} yet ({len(missing)} trials)")
     out = Path(args.out) if args.out else Path(args.sweep_dir) / "report"
     check_out(out, args.force)
     make_folder(out)
@@ -84,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.quiet:
         print(markdown)
         if missing:
-            print(f"not yet evaluated ({len(missing)}): {', '.join(missing)}")
+            print(f"{'not finished' if args.finished else 'not yet evaluated'} ({len(missing)}): {', '.join(missing)}")
         print(f"wrote {', '.join(written)} in {out}")
     return 0
 

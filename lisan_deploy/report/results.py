@@ -99,8 +99,19 @@ def run_coding(run_dir: Path) -> str | None:
         return None
 
 
-def read_sweep(sweep_dir: str | Path) -> tuple[list[Group], list[str]]:
-    """The sweep's groups (in the grid's order) and the trials that have no evaluation yet."""
+def trial_finished(sweep_dir: Path, name: str) -> bool:
+    """Whether lisan-sweep marked the trial done (in its own status.json, or its group's with batched seeds)."""
+    for folder in (sweep_dir / name, (sweep_dir / name).parent):
+        try:
+            return json.loads((folder / "status.json").read_text()).get("state") == "done"
+        except (OSError, ValueError, AttributeError):
+            continue
+    return False
+
+
+def read_sweep(sweep_dir: str | Path, finished_only: bool = False) -> tuple[list[Group], list[str]]:
+    """The sweep's groups (in the grid's order) and the trials left out: those with no evaluation yet,
+    and with `finished_only` those not finished."""
     sweep_dir = Path(sweep_dir)
     path = sweep_dir / "sweep.json"
     try:
@@ -117,7 +128,7 @@ def read_sweep(sweep_dir: str | Path) -> tuple[list[Group], list[str]]:
     for t in trials:
         curve_path = sweep_dir / t["name"] / "curve.csv"
         curve = read_curve(curve_path, int(t["seed"])) if curve_path.exists() else None
-        if curve is None:
+        if curve is None or (finished_only and not trial_finished(sweep_dir, t["name"])):
             missing.append(t["name"])
             continue
         key = (t["model"], t["env"])
