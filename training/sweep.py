@@ -26,7 +26,6 @@ continues it: finished trials are skipped, interrupted ones resume from their re
 from __future__ import annotations
 
 import argparse
-import csv
 import itertools
 import json
 import time
@@ -37,6 +36,7 @@ from pathlib import Path
 from lisan_deploy.atomic import write_text_atomic
 from lisan_deploy.cli import parse_seeds
 from lisan_deploy.errors import LisanError, shorten
+from lisan_deploy.report.results import read_curve
 
 SWEEP_FILE = "sweep.json"
 STATUS_FILE = "status.json"
@@ -352,15 +352,6 @@ def finished_step(run_dir: Path) -> int | None:
     return step if step >= total else None
 
 
-def curve_returns(run_dir: Path) -> list[float]:
-    """The evaluation returns in a run's curve.csv, in order (none without one)."""
-    try:
-        with open(run_dir / "curve.csv", newline="") as f:
-            return [float(row["eval_return"]) for row in csv.DictReader(f)]
-    except OSError:
-        return []
-
-
 def run_task(task_dict: dict, run_dir: str) -> dict:
     """Train one task to its end: a new run (or group), or the one already in `run_dir` resumed."""
     from .group import is_group, resume_group
@@ -372,7 +363,9 @@ def run_task(task_dict: dict, run_dir: str) -> dict:
     elif (run_dir / "run.json").exists():
         final = finished_step(run_dir)
         if final is not None:  # killed between its last evaluation and its status
-            returns = curve_returns(run_dir)
+            path = run_dir / "curve.csv"
+            curve = read_curve(path, task.trials[0].seed) if path.exists() else None
+            returns = [] if curve is None else curve.returns.tolist()
             write_status(run_dir, state="done", step=final, total=final, last=returns[-1] if returns else None,
                          best=max(returns, default=None))
             return read_status(run_dir)

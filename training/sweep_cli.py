@@ -130,17 +130,17 @@ def progress_table(trials: list[Task], sweep_dir: Path, totals: dict[str, int] |
 def time_left(trials: list[Task], statuses: list[dict], totals: dict[str, int], at_a_time: int) -> str | None:
     """`N steps left in M trials, about H h ...`: the steps left at the running trials' median rate
     (every measured trial's where none runs), `at_a_time` trials at once. None with nothing measured."""
-    left = {t.name: totals[t.name] - (s.get("step") or 0) for t, s in zip(trials, statuses)
-            if s["state"] != "done" and t.name in totals}
-    left = {name: steps for name, steps in left.items() if steps > 0}
+    left = [totals[t.name] - (s.get("step") or 0) for t, s in zip(trials, statuses)
+            if s["state"] != "done" and t.name in totals]
+    left = [steps for steps in left if steps > 0]
     running = [s["steps_per_s"] for s in statuses if s["state"] == "running" and s.get("steps_per_s")]
     rates = running or [s["steps_per_s"] for s in statuses if s.get("steps_per_s")]
     if not left or not rates:
         return None
-    rate = statistics.median(rates)
-    hours = sum(left.values()) / rate / min(at_a_time, len(left)) / 3600
-    return (f"{sum(left.values()):,} steps left in {len(left)} trial{'s' * (len(left) > 1)}: about {hours:.1f} h at "
-            f"{rate:.0f} steps/s a trial, {min(at_a_time, len(left))} at a time (an estimate)")
+    rate, parallel = statistics.median(rates), min(at_a_time, len(left))
+    hours = sum(left) / rate / parallel / 3600
+    return (f"{sum(left):,} steps left in {len(left)} trial{'s' * (len(left) > 1)}: about {hours:.1f} h at "
+            f"{rate:.0f} steps/s a trial, {parallel} at a time (an estimate)")
 
 
 class Display:

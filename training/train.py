@@ -302,18 +302,17 @@ class Trainer:
         td3, ft = self.run.td3, self.fine_tune
         if self.buffer.size < td3.batch_size:
             return
-        if ft is None:
-            if self.step >= td3.first_update and self.step % td3.update_every == 0:
-                with flushed_denormals():
-                    for _ in range(td3.update_every):
-                        self.agent.update(self.buffer.sample(td3.batch_size, self.rng))
-        elif ft.method is FineTuneMethod.DISTILL:
-            with flushed_denormals():
+        if ft is None and not (self.step >= td3.first_update and self.step % td3.update_every == 0):
+            return
+        with flushed_denormals():
+            if ft is None:
+                for _ in range(td3.update_every):
+                    self.agent.update(self.buffer.sample(td3.batch_size, self.rng))
+            elif ft.method is FineTuneMethod.DISTILL:
                 distill_update(self.agent, self.buffer.sample(td3.batch_size, self.rng).obs, self.teacher,
                                ft.fixed_point)
-        else:
-            critic_only = self.warm_critics and self.step <= ft.critic_warmup
-            with flushed_denormals():
+            else:
+                critic_only = self.warm_critics and self.step <= ft.critic_warmup
                 self.agent.update(self.buffer.sample(td3.batch_size, self.rng), critic_only=critic_only)
 
     def evaluate_and_save(self) -> None:

@@ -176,17 +176,18 @@ def table2_csv(rows: list[Table2Row]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def table2_markdown(rows: list[Table2Row]) -> str:
-    """Two tables, models x environments: the paper's figure, then each seed's best as mean +- std."""
+def markdown_grid(rows: list, text) -> str:
+    """A Markdown table of models x environments, each cell `text(row)` (`text(None)` where none)."""
     models = list(dict.fromkeys(r.model for r in rows))
     envs = list(dict.fromkeys(r.env for r in rows))
     cell = {(r.model, r.env): r for r in rows}
     head = "| model | " + " | ".join(envs) + " |\n|---|" + "---|" * len(envs) + "\n"
+    return head + "".join("| " + m + " | " + " | ".join(text(cell.get((m, e))) for e in envs) + " |\n"
+                          for m in models)
 
-    def grid(text) -> str:
-        return head + "".join("| " + m + " | " + " | ".join(text(cell.get((m, e))) for e in envs) + " |\n"
-                              for m in models)
 
+def table2_markdown(rows: list[Table2Row]) -> str:
+    """Two tables, models x environments: the paper's figure, then each seed's best as mean +- std."""
     def paper_figure(r):
         if r is None or r.max_average is None:
             return ""
@@ -206,8 +207,8 @@ def table2_markdown(rows: list[Table2Row]) -> str:
     return ("Maximum average return (Table 2's definition: the maximum over evaluations of the return averaged "
             f"over seeds; evaluations up to step {span}, each the mean of the run's evaluation episodes; the paper's "
             "figures are over 10 seeds and 1M steps):\n\n"
-            + grid(paper_figure)
-            + "\nEach seed's best evaluation, mean ± std over seeds (sample std):\n\n" + grid(best))
+            + markdown_grid(rows, paper_figure)
+            + "\nEach seed's best evaluation, mean ± std over seeds (sample std):\n\n" + markdown_grid(rows, best))
 
 
 # Every output neuron silent or saturated, up to the 4-decimal rounding of curve.csv (a live neuron in a
@@ -235,8 +236,13 @@ def population(groups: list[Group]) -> list[PopulationRow]:
     """One row per group whose curves record the output population (spiking actors)."""
     rows = []
     for g in groups:
-        recorded = [(c.silent[ok], c.saturated[ok]) for c in g.curves if c.silent is not None
-                    for ok in [~(np.isnan(c.silent) | np.isnan(c.saturated))] if ok.any()]
+        recorded = []  # (silent, saturated) per seed, over the evaluations that recorded both
+        for c in g.curves:
+            if c.silent is None:
+                continue
+            ok = ~(np.isnan(c.silent) | np.isnan(c.saturated))
+            if ok.any():
+                recorded.append((c.silent[ok], c.saturated[ok]))
         if not recorded:
             continue
         rows.append(PopulationRow(g.model, g.env, len(recorded),
@@ -251,9 +257,6 @@ def population_markdown(rows: list[PopulationRow]) -> str:
     """Models x environments: silent / saturated at the last evaluation, and the dead evaluations."""
     if not rows:
         return ""
-    models = list(dict.fromkeys(r.model for r in rows))
-    envs = list(dict.fromkeys(r.env for r in rows))
-    cell = {(r.model, r.env): r for r in rows}
 
     def text(r):
         if r is None:
@@ -263,5 +266,4 @@ def population_markdown(rows: list[PopulationRow]) -> str:
     return ("Output population: shares of output neurons silent / firing at every timestep (on the last 1,000 "
             "stored observations) at each seed's last evaluation, mean over seeds; dead: every output neuron "
             "silent or saturated, so that the actor gives one and the same action on all of them:\n\n"
-            "| model | " + " | ".join(envs) + " |\n|---|" + "---|" * len(envs) + "\n"
-            + "".join("| " + m + " | " + " | ".join(text(cell.get((m, e))) for e in envs) + " |\n" for m in models))
+            + markdown_grid(rows, text))
