@@ -1,6 +1,8 @@
 """lisan-report: Table 2 from hand-made curve files against hand-computed values, its files, and Fig. 2's
 neuron simulation against the training code's own recurrence."""
 
+import csv
+import io
 import json
 import subprocess
 import sys
@@ -13,7 +15,7 @@ import torch
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint.reset import Reset
 from lisan_deploy.report.figures import coding_groups, fig2_inputs, simulate
-from lisan_deploy.report.results import read_sweep, table2, table2_csv, table2_markdown
+from lisan_deploy.report.results import Curve, Group, read_sweep, table2, table2_csv, table2_markdown
 
 HEADER = "step,episodes,eval_return,eval_return_std,eval_length,wall_s,steps_per_s,out_never,out_always\n"
 
@@ -68,6 +70,14 @@ def test_table2_is_the_maximum_over_evaluations_of_the_seed_average(tmp_path):
     assert "| lisan | 275.0 (2 seeds, at 20,000; paper 3,781) | -400.0 (1 seed, at 2,000) |" in md
     assert "| lisan | 290.0 ± 14.1 | -400.0 (1 seed) |" in md
     assert "| popsan | 35.0 (2 seeds, at 20,000; paper 3,772) |  |" in md
+
+
+def test_table2_csv_reads_back_a_model_named_with_its_axes():
+    groups = [Group("popsan,recipe=popsan", "hopper", "popsan", {"recipe": "popsan"},
+                    [Curve(0, np.array([10000, 20000]), np.array([40.0, 60.0]))])]
+    rows = list(csv.DictReader(io.StringIO(table2_csv(table2(groups)))))
+    assert len(rows) == 1 and rows[0]["model"] == "popsan,recipe=popsan" and rows[0]["env"] == "hopper"
+    assert (rows[0]["max_average_return"], rows[0]["at_step"], rows[0]["paper"]) == ("60.0", "20000", "")
 
 
 def test_lisan_report_writes_the_table_and_figures(tmp_path):

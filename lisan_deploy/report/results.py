@@ -9,6 +9,7 @@ reached, so a sweep still running is reported over its common steps (and says wh
 from __future__ import annotations
 
 import csv
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -167,13 +168,16 @@ def table2(groups: list[Group]) -> list[Table2Row]:
 
 
 def table2_csv(rows: list[Table2Row]) -> str:
-    lines = ["model,env,seeds,max_average_return,at_step,common_steps_until,best_per_seed_mean,best_per_seed_std,paper"]
+    """Table 2 as CSV (RFC 4180: a model named with its axes, `popsan,recipe=popsan`, is quoted)."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(["model", "env", "seeds", "max_average_return", "at_step", "common_steps_until",
+                     "best_per_seed_mean", "best_per_seed_std", "paper"])
     for r in rows:
-        cells = [r.model, r.env, r.seeds, "" if r.max_average is None else f"{r.max_average:.1f}",
-                 "" if r.at_step is None else r.at_step, r.common_until, f"{r.best_mean:.1f}", f"{r.best_std:.1f}",
-                 "" if r.paper is None else r.paper]
-        lines.append(",".join(str(c) for c in cells))
-    return "\n".join(lines) + "\n"
+        writer.writerow([r.model, r.env, r.seeds, "" if r.max_average is None else f"{r.max_average:.1f}",
+                         "" if r.at_step is None else r.at_step, r.common_until, f"{r.best_mean:.1f}",
+                         f"{r.best_std:.1f}", "" if r.paper is None else r.paper])
+    return out.getvalue()
 
 
 def markdown_grid(rows: list, text) -> str:
