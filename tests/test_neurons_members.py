@@ -154,3 +154,27 @@ def test_members_bad_shapes_raise(lat, match):
         native.forward(ff, lat, A, BETA, VTH, True)
     with pytest.raises(RuntimeError, match=match):
         native.backward(v, v, v, lat, A, BETA, VTH, WIN, True)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_bits_do_not_depend_on_where_the_lateral_weights_sit(dtype):
+    """torch's MKL can round a product differently with an operand's address (on an AMD EPYC, W_N 200 bytes
+    into its tensor moved a float32 volt by one ulp). The same W_N at offsets 1..15 elements into a larger
+    tensor must give the bits of W_N in its own allocation, in the Python loops and the native kernel."""
+    dtype = getattr(torch, dtype)
+    native = native_recurrence()
+    p = NeuronParams(A, BETA, VTH, WIN, "soft")
+    for seed, (M, N) in enumerate([(1, 5), (4, 16), (1, 33)]):
+        ff, lat, gs = make_inputs(1, M, N, 5, dtype, seed=100 + seed)
+        lat = lat[0].clone()
+        forwards = [(run_dynamics_python, recurrence_backward_python)]
+        if native is not None:
+            forwards.append((run_dynamics, recurrence_backward))
+        for forward, backward in forwards:
+            want = low_level(forward, backward, ff, lat, gs, p)
+            for offset in range(1, 16):
+                moved = torch.empty(offset + N * N, dtype=dtype)[offset:].view(N, N)
+                moved.copy_(lat)
+                got = low_level(forward, backward, ff, moved, gs, p)
+                for name, w, g in zip(("spikes", "volts", "grad_ff", "grad_lat"), want, got):
+                    assert torch.equal(w, g), f"{forward.__name__}, (M, N) = {(M, N)}, offset {offset}: {name}"

@@ -23,9 +23,10 @@ Members: `lateral` may also be (K, N, N), K independent networks ("members") sha
 divisible by K; batch rows [k B/K, (k+1) B/K) belong to member k and see only lateral[k] (forward
 O(t-1)[rows_k] @ lateral[k]^T, backward dL/dV(t+1)[rows_k] @ lateral[k]), and dL/dW_N is (K, N, N). Each
 member's spikes, voltages and gradients are bit-identical to a separate call with its rows and lateral[k]:
-the member products are one matrix product per member on row slices, not a batched product (bmm), which
-on this BLAS sums in another order than mm (checked for float32 and float64). Without lateral weights the
-recurrence is elementwise and K members are just a larger batch.
+the member products are one matrix product per member, not a batched product (bmm), which on this BLAS
+sums in another order than mm (checked for float32 and float64), and every product takes copies of its
+operands in their own allocations (`_own`). Without lateral weights the recurrence is elementwise and K
+members are just a larger batch.
 """
 
 from __future__ import annotations
@@ -86,6 +87,28 @@ def lateral_members(lateral: torch.Tensor | None, batch: int, n: int) -> int:
     return k
 
 
+def _own(x: torch.Tensor) -> torch.Tensor:
+    """x copied into its own allocation. torch's MKL can round a product of the same numbers differently
+    with where an operand sits in memory (measured on an AMD EPYC, float32 and float64: a (1, 5) x (5, 5)
+    product one ulp off with W_N[k] 200 bytes into its tensor, and with the spikes' row at some offsets).
+    A fresh allocation is always 64-byte aligned, so products of copies give a member's rows the bits of
+    its own call, whatever their offsets in the batch."""
+    return x.clone(memory_format=torch.contiguous_format)
+
+
+def _lateral_weights(lateral: torch.Tensor, members: int, transpose: bool) -> list[torch.Tensor]:
+    """W_N (or W_N^T) of each member in its own allocation; one (N, N) matrix is one member."""
+    mats = [lateral[k] for k in range(members)] if members else [lateral]
+    return [_own(w).t() if transpose else _own(w) for w in mats]
+
+
+def _add_lateral_product(out: torch.Tensor, x: torch.Tensor, weights: list[torch.Tensor]) -> None:
+    """out[rows_k] += x[rows_k] @ weights[k] for each member k (its B/K rows; one member: all rows)."""
+    m = x.shape[0] // len(weights)
+    for k, w in enumerate(weights):
+        out[k * m:(k + 1) * m].add_(_own(x[k * m:(k + 1) * m]) @ w)
+
+
 def run_dynamics(feedforward: torch.Tensor, lateral: torch.Tensor | None, p: NeuronParams):
     """Run the recurrence on precomputed feedforward input W x(t) + b of shape (T, B, N).
 
@@ -111,11 +134,7 @@ def run_dynamics_python(feedforward: torch.Tensor, lateral: torch.Tensor | None,
     spikes = feedforward.new_empty(T, B, N)
     volts = feedforward.new_empty(T, B, N)
     c = feedforward[0].clone()
-    lat_t = None if lateral is None or members else lateral.t()
-    if members:  # W_N O(t-1) member by member: (rows, lateral[k]^T, its rows of the buffer)
-        m, lat_in = B // members, feedforward.new_empty(B, N)
-        products = [(slice(k * m, (k + 1) * m), lateral[k].t(), lat_in[k * m:(k + 1) * m])
-                    for k in range(members)]
+    lat_t = None if lateral is None else _lateral_weights(lateral, members, transpose=True)
     for t in range(T):
         v = volts[t]
         if t == 0:
@@ -127,12 +146,7 @@ def run_dynamics_python(feedforward: torch.Tensor, lateral: torch.Tensor | None,
             else:
                 torch.sub(volts[t - 1], spikes[t - 1], alpha=vth, out=v).mul_(beta).add_(c)
             if lat_t is not None:  # + W_N O(t-1), summed after the rest as in the native code
-                v.add_(spikes[t - 1] @ lat_t)
-            elif members:  # one mm per member into its rows (torch.bmm would not give mm's bits)
-                prev = spikes[t - 1]
-                for rows, lat_k, out in products:
-                    torch.mm(prev[rows], lat_k, out=out)
-                v.add_(lat_in)
+                _add_lateral_product(v, spikes[t - 1], lat_t)
         torch.gt(v, vth, out=spikes[t])
     return spikes, volts
 
@@ -174,8 +188,7 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
     T = spikes.shape[0]
     B, N = volts.shape[1], volts.shape[2]
     members = lateral_members(lateral, B, N)
-    m = B // members if members else B
-    rows = [slice(k * m, (k + 1) * m) for k in range(members)]  # member k's batch rows
+    lat_w = _lateral_weights(lateral, members, transpose=False) if has_lateral else None
     surr = surrogate(volts, vth, p.window)  # dO(t)/dV(t), all timesteps at once
     # dV(t+1)/dV(t) and dV(t+1)/dO(t) (without the lateral part), all timesteps at once.
     if p.reset.zeroes_voltage:
@@ -196,11 +209,8 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
                 ds = torch.addcmul(grad_spikes[t], dv_next, dv_ds[t])
             else:
                 ds = torch.add(grad_spikes[t], dv_next, alpha=-beta * vth)
-            if members:  # member k: its rows of dL/dV(t+1) through lateral[k], one product each
-                for k, r in enumerate(rows):
-                    ds[r].addmm_(dv_next[r], lateral[k])
-            elif has_lateral:
-                ds.addmm_(dv_next, lateral)
+            if lat_w is not None:  # member k: its rows of dL/dV(t+1) through lateral[k]
+                _add_lateral_product(ds, dv_next, lat_w)
             dv = ds.mul_(surr[t])
             if dv_dv is not None:
                 dv.addcmul_(dv_next, dv_dv[t])
@@ -210,16 +220,18 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
         if grad_v is not None:
             grad_v[t].copy_(dv)
         dv_next = dv
-    grad_lat = None
-    if members:  # per member: its rows of all timesteps, (T-1, K, B/K, N) -> (K, (T-1) B/K, N), then mm
-        gv = grad_v[1:].reshape(T - 1, members, m, N).permute(1, 0, 2, 3).reshape(members, (T - 1) * m, N)
-        sp = spikes[:-1].reshape(T - 1, members, m, N).permute(1, 0, 2, 3).reshape(members, (T - 1) * m, N)
-        grad_lat = volts.new_empty(members, N, N)
-        for k in range(members):
-            torch.mm(gv[k].t(), sp[k], out=grad_lat[k])
-    elif has_lateral:  # dL/dW_N = sum_t dL/dV(t+1)^T O(t), one matrix product over all timesteps
-        grad_lat = grad_v[1:].reshape(-1, N).t() @ spikes[:-1].reshape(-1, N)
-    return grad_ff, grad_lat
+    if not has_lateral:
+        return grad_ff, None
+    # dL/dW_N = sum_t dL/dV(t+1)^T O(t), one matrix product over all timesteps per member (its rows of all
+    # timesteps: (T-1, K, B/K, N) -> (K, (T-1) B/K, N)); one (N, N) matrix is one member.
+    k = max(members, 1)
+
+    def by_member(x):
+        return x.reshape(T - 1, k, B // k, N).permute(1, 0, 2, 3).reshape(k, (T - 1) * (B // k), N)
+
+    gv, sp = by_member(grad_v[1:]), by_member(spikes[:-1])
+    grad_lat = torch.stack([_own(gv[j]).t() @ _own(sp[j]) for j in range(k)])
+    return grad_ff, (grad_lat if members else grad_lat[0])
 
 
 class SpikingLayer(nn.Module):

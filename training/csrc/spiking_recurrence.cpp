@@ -8,15 +8,14 @@
 //   through all T timesteps in registers and local arrays, and memory sees only the feedforward input
 //   read once and V, O written once;
 // - with lateral weights the timesteps couple all neurons through W_N O(t-1) (a matrix product,
-//   at::mm_out, the same BLAS as torch), so the loop runs step by step, one vectorised pass each.
+//   at::mm, the same BLAS as torch), so the loop runs step by step, one vectorised pass each.
 // - members: W_N may also be (K, N, N), K independent networks in one call; batch rows
 //   [k B/K, (k+1) B/K) are member k's and see only W_N[k], and dL/dW_N is (K, N, N). The elementwise
-//   passes are unchanged; each lateral product is one at::mm_out per member into its rows, so that a
-//   member's bits equal those of a separate call with its rows and W_N[k]. (at::bmm_out on (K, B/K, N)
-//   views does not: measured with torch's MKL build, float32 and float64, it differs from a per-member
-//   mm even for K = 1 in the small forward and backward products (ATen sends small batched products
-//   to its own loop) and in the larger dL/dW_N products; per-member mm_out into slices matched bit for
-//   bit in every shape and alignment tried.)
+//   passes are unchanged; each lateral product is one at::mm per member on copies of its rows and of
+//   W_N[k] (see own()), so that a member's bits equal those of a separate call with its rows and W_N[k].
+//   (at::bmm_out on (K, B/K, N) views does not: measured with torch's MKL build, float32 and float64, it
+//   differs from a per-member mm even for K = 1 in the small forward and backward products (ATen sends
+//   small batched products to its own loop) and in the larger dL/dW_N products.)
 // The loops are branch-free (a comparison selects 0 or 1), index with int64_t and use restrict-qualified
 // pointers, so that the compiler vectorises them (check with -fopt-info-vec).
 //
@@ -156,14 +155,28 @@ int64_t lateral_members(const at::Tensor& lateral, int64_t B, int64_t N) {
   return K;
 }
 
-// out[rows_k] = x[rows_k] W_k for every member k, W_k = lateral[k] (or its transpose): one mm per member
-// into its rows (see the top of this file for why not at::bmm_out).
-void members_mm(at::Tensor& out, const at::Tensor& x, const at::Tensor& lateral, bool transpose) {
-  const int64_t K = lateral.size(0), m = x.size(0) / K;
-  for (int64_t k = 0; k < K; ++k) {
-    auto rows = out.narrow(0, k * m, m);
-    at::mm_out(rows, x.narrow(0, k * m, m), transpose ? lateral[k].t() : lateral[k]);
+// x copied into its own allocation. torch's MKL can round a product of the same numbers differently with
+// where an operand sits in memory (measured on an AMD EPYC, float32 and float64: a (1, 5) x (5, 5) product
+// one ulp off with W_N[k] 200 bytes into its tensor, and with the spikes' row at some offsets). A fresh
+// allocation is always 64-byte aligned, so products of copies give a member's rows the bits of its own
+// call, whatever their offsets in the batch.
+at::Tensor own(const at::Tensor& x) { return x.clone(at::MemoryFormat::Contiguous); }
+
+// W_N (or W_N^T) of each member in its own allocation; one (N, N) matrix is one member.
+std::vector<at::Tensor> lateral_weights(const at::Tensor& lateral, int64_t members, bool transpose) {
+  std::vector<at::Tensor> weights;
+  for (int64_t k = 0; k < std::max<int64_t>(members, 1); ++k) {
+    auto w = own(members ? lateral[k] : lateral);
+    weights.push_back(transpose ? w.t() : w);
   }
+  return weights;
+}
+
+// out[rows_k] = x[rows_k] weights[k] for every member k (its B/K rows; one member: all rows), one mm per
+// member (see the top of this file for why not at::bmm_out).
+void lateral_product(at::Tensor& out, const at::Tensor& x, const std::vector<at::Tensor>& weights) {
+  const int64_t K = weights.size(), m = x.size(0) / K;
+  for (int64_t k = 0; k < K; ++k) out.narrow(0, k * m, m).copy_(at::mm(own(x.narrow(0, k * m, m)), weights[k]));
 }
 
 template <typename S>
@@ -197,17 +210,14 @@ std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional
       return;
     }
     auto current = ff[0].clone();
-    auto lat_t = members ? at::Tensor() : lateral->t();
+    const auto lat_t = lateral_weights(*lateral, members, /*transpose=*/true);
     auto lat_in = at::empty({B, N}, ff.options());
     volts[0].copy_(current);  // V(0) = O(0) = 0, so V(1) = I(1)
     spikes[0].copy_(at::gt(volts[0], vth));
     S* C = current.data_ptr<S>();
     S* L = lat_in.data_ptr<S>();
     for (int64_t t = 1; t < T; ++t) {
-      if (members)
-        members_mm(lat_in, spikes[t - 1], *lateral, /*transpose=*/true);
-      else
-        at::mm_out(lat_in, spikes[t - 1], lat_t);
+      lateral_product(lat_in, spikes[t - 1], lat_t);
       at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
         (hard ? forward_step<S, true> : forward_step<S, false>)(F + t * n, C, V + (t - 1) * n, O + (t - 1) * n, L,
                                                                 V + t * n, O + t * n, lo, hi, sa, sb, sv);
@@ -248,6 +258,7 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
       });
       return;
     }
+    const auto lat_w = lateral_weights(*lateral, members, /*transpose=*/false);
     auto grad_v = at::empty_like(volts);  // dL/dV(t), kept for dL/dW_N
     auto lat_back = at::empty({B, N}, volts.options());
     S* DV = grad_v.data_ptr<S>();
@@ -257,31 +268,23 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
       GF[(T - 1) * n + i] = DV[(T - 1) * n + i];
     }
     for (int64_t t = T - 2; t >= 0; --t) {
-      if (members)  // dL/dO(t) through W_N O(t)
-        members_mm(lat_back, grad_v[t + 1], *lateral, /*transpose=*/false);
-      else
-        at::mm_out(lat_back, grad_v[t + 1], *lateral);
+      lateral_product(lat_back, grad_v[t + 1], lat_w);  // dL/dO(t) through W_N O(t)
       at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
         (hard ? backward_step<S, true> : backward_step<S, false>)(G + t * n, V + t * n, O + t * n, DV + (t + 1) * n,
                                                                   GF + (t + 1) * n, LB, DV + t * n, GF + t * n, lo,
                                                                   hi, sa, sb, sv, sw);
       });
     }
-    if (members) {  // per member: its rows of all timesteps, (T-1, K, B/K, N) -> (K, (T-1) B/K, N), then mm
-      const int64_t m = B / members;
-      auto by_member = [&](const at::Tensor& x) {
-        return x.reshape({T - 1, members, m, N}).permute({1, 0, 2, 3}).reshape({members, (T - 1) * m, N});
-      };
-      auto gv = by_member(grad_v.slice(0, 1)), sp = by_member(spikes.slice(0, 0, T - 1));
-      grad_lat = at::empty({members, N, N}, volts.options());
-      for (int64_t k = 0; k < members; ++k) {
-        auto out = grad_lat[k];
-        at::mm_out(out, gv[k].t(), sp[k]);
-      }
-      return;
-    }
-    // dL/dW_N = sum_t dL/dV(t+1)^T O(t), one product over all timesteps
-    grad_lat = grad_v.slice(0, 1).reshape({-1, N}).t().mm(spikes.slice(0, 0, T - 1).reshape({-1, N}));
+    // dL/dW_N = sum_t dL/dV(t+1)^T O(t), one product over all timesteps per member (its rows of all
+    // timesteps: (T-1, K, B/K, N) -> (K, (T-1) B/K, N)); one (N, N) matrix is one member.
+    const int64_t K = std::max<int64_t>(members, 1), m = B / K;
+    auto by_member = [&](const at::Tensor& x) {
+      return x.reshape({T - 1, K, m, N}).permute({1, 0, 2, 3}).reshape({K, (T - 1) * m, N});
+    };
+    auto gv = by_member(grad_v.slice(0, 1)), sp = by_member(spikes.slice(0, 0, T - 1));
+    grad_lat = at::empty({K, N, N}, volts.options());
+    for (int64_t k = 0; k < K; ++k) grad_lat[k].copy_(own(gv[k]).t().mm(own(sp[k])));
+    if (!members) grad_lat = grad_lat[0];
   });
   return {grad_ff, grad_lat};
 }
