@@ -3,6 +3,8 @@
 torch is optional here: the deployment side (lisan_deploy/, runtime/) is tested without it.
 """
 
+import signal
+
 import pytest
 
 try:
@@ -12,6 +14,12 @@ except ImportError:  # pragma: no cover - a numpy-only environment
 
 if torch is not None:
     torch.set_num_threads(1)
+
+# A suite started in the background by a non-interactive shell (`make test &`, `nohup ... &`) inherits SIGINT
+# ignored, and so would every tool the tests start: the Ctrl-C tests would send a signal nobody hears. A
+# Python handler here is reset to the default at each child's exec, where Python installs its own.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(autouse=True)
