@@ -19,8 +19,9 @@ lock:
 	{ head -2 constraints.txt; .lock-venv/bin/pip freeze --exclude-editable | sed 's/+cpu$$//'; } > constraints.txt.new
 	mv constraints.txt.new constraints.txt && rm -rf .lock-venv
 
+# One pytest worker per core (pytest-xdist), at most four: most tests hold one core.
 test: setup
-	$(BIN)/python -m pytest tests
+	$(BIN)/python -m pytest -n auto --maxprocesses 4 tests
 
 demo: setup
 	$(BIN)/python examples/demo.py

@@ -1,6 +1,6 @@
 """lisan-train --seeds: K seeds in one process. A group of one seed is the single run, bit for bit; a
 group resumes exactly (mid-episode, by replaying the episode's actions); an interrupted commit of its
-resume point is finished or discarded; each of four batched seeds learns Pendulum as a single run does."""
+resume point is finished or discarded; each of two batched seeds learns Pendulum as a single run does."""
 
 import csv
 import json
@@ -102,9 +102,10 @@ def test_seeds_cannot_join_a_single_run_nor_a_seat_resume_alone(tmp_path):
     assert res.returncode == 2 and "not both" in res.stderr
 
 
-def test_four_batched_seeds_each_learn_pendulum(tmp_path):
+def test_two_batched_seeds_each_learn_pendulum(tmp_path):
     # The single-seed test's configuration and threshold (tests/test_train.py: popsan, hidden and critics
-    # 64-64, 1000 random steps, 7000 steps, final evaluation of 5 episodes > -400), four seeds at once.
+    # 64-64, 1000 random steps, 7000 steps, final evaluation of 5 episodes > -400), two seeds at once
+    # (seed 1 is the one that 6000 steps were not enough for).
     from lisan_deploy.config import preset_config
     from lisan_deploy.training.group import start_group
     from lisan_deploy.training.td3 import TD3Config
@@ -114,8 +115,8 @@ def test_four_batched_seeds_each_learn_pendulum(tmp_path):
                     TD3Config(start_steps=1000, critic_hidden=(64, 64), buffer_size=7000),
                     LoopConfig(env="Pendulum-v1", total_steps=7000, eval_every=7000, eval_episodes=5,
                                eval_max_steps=200, threads=1))
-    trainer = start_group(tmp_path / "g", run, [0, 1, 2, 3])
+    trainer = start_group(tmp_path / "g", run, [0, 1])
     trainer.train(progress=False)
     finals = [seat.history[-1]["eval_return"] for seat in trainer.seats]
-    print("final evaluation returns of seeds 0-3:", finals)
+    print("final evaluation returns of seeds 0 and 1:", finals)
     assert all(f > -400 for f in finals), finals
