@@ -1,10 +1,9 @@
 """Exporters: a trained float actor to a fixed-point netlist, integer ONNX and float ONNX.
 The Python API (docs/python-api.md):"""
 
-from .float_spec import spec_from_actor
-from .netlist_export import build_netlist
-from .onnx_float import build_float_onnx
-from .onnx_int import build_integer_onnx
-from .quantize import quantize_actor
+from lisan_deploy.lazy import lazy_api
 
-__all__ = ["spec_from_actor", "build_netlist", "build_float_onnx", "build_integer_onnx", "quantize_actor"]
+_API = {"spec_from_actor": ".float_spec", "build_netlist": ".netlist_export", "build_float_onnx": ".onnx_float",
+        "build_integer_onnx": ".onnx_int", "quantize_actor": ".quantize"}
+__all__ = list(_API)
+__getattr__, __dir__ = lazy_api(__name__, _API)  # onnx loads on first use, not with lisan-export's parser

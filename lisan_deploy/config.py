@@ -1,12 +1,15 @@
-"""Actor configuration as plain data, and the named presets of the LISAN paper.
+"""Configuration as plain data (no torch): the actor and the named presets of the LISAN paper, the
+fixed-point configuration, TD3's hyperparameters and fixed-point fine-tuning's.
 
 An `ActorConfig` fully describes an actor network: the training code builds a torch module from it,
-the exporter reads it to quantize, and it travels in every checkpoint as a plain dict.
+the exporter reads it to quantize, and it travels in every checkpoint as a plain dict. `TD3Config` is
+the update of training/td3.py's hyperparameters, `FineTuneConfig` that of training/finetune.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from dataclasses import dataclass
 
@@ -176,3 +179,78 @@ class FixedPointConfig:
         if not isinstance(d, dict) or set(d) != {"bits", "weight_shifts"}:
             raise LisanError("invalid fixed-point configuration: expected the fields bits and weight_shifts")
         return cls(int(d["bits"]), tuple(d["weight_shifts"]))
+
+
+@dataclass
+class TD3Config:
+    """Defaults are the LISAN paper's (and Fujimoto's) values."""
+
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    batch_size: int = 100
+    gamma: float = 0.99
+    tau: float = 0.005
+    policy_delay: int = 2
+    buffer_size: int = 1_000_000
+    expl_noise: float = 0.1
+    target_noise: float = 0.2
+    noise_clip: float = 0.5
+    start_steps: int = 10_000
+    # Updates begin at step `update_after` (None: at start_steps) and come `update_every` at a time
+    # every `update_every` steps: one update per step on average either way (PopSAN's code: 1000, 50).
+    update_after: int | None = None
+    update_every: int = 1
+    critic_hidden: tuple[int, ...] = (256, 256)
+
+    def __post_init__(self) -> None:
+        check_config("TD3 configuration", [
+            (all(math.isfinite(x) and x > 0 for x in (self.actor_lr, self.critic_lr)), "learning rates must be positive"),
+            (self.batch_size >= 1 and self.buffer_size >= self.batch_size,
+             "batch_size must be at least 1 and buffer_size at least batch_size"),
+            (0 <= self.gamma <= 1, "gamma must lie in [0, 1]"),
+            (0 < self.tau <= 1, "tau must lie in (0, 1]"),
+            (self.policy_delay >= 1, "policy_delay must be at least 1"),
+            (all(math.isfinite(x) and x >= 0 for x in (self.expl_noise, self.target_noise, self.noise_clip)),
+             "noise scales and the noise clip must not be negative"),
+            (self.start_steps >= 0, "start_steps must not be negative"),
+            (self.update_after is None or self.update_after >= 0, "update_after must not be negative"),
+            (self.update_every >= 1, "update_every must be at least 1"),
+            (len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1, "critic_hidden needs positive sizes"),
+        ])
+
+    @property
+    def first_update(self) -> int:
+        """The step from which updates happen."""
+        return self.start_steps if self.update_after is None else self.update_after
+
+
+class FineTuneMethod(str, enum.Enum):
+    """How fixed-point fine-tuning trains the integer actor (training/finetune.py's docstring)."""
+
+    DISTILL = "distill"
+    TD3 = "td3"
+
+
+@dataclass
+class FineTuneConfig:
+    bits: int
+    method: FineTuneMethod = FineTuneMethod.DISTILL
+    source: str = ""               # the actor checkpoint or run directory fine-tuning started from
+    critic_warmup: int = 10_000    # td3 from a bare actor: steps of critic-only updates first
+    weight_shifts: tuple[int, ...] = ()  # the exponents K, fixed at the start (post-training export's choice)
+
+    def __post_init__(self) -> None:
+        self.method = FineTuneMethod(self.method)
+        self.weight_shifts = tuple(int(k) for k in self.weight_shifts)
+        check_config("fine-tuning configuration", [
+            (isinstance(self.bits, int) and 2 <= self.bits <= 8, f"--fixed-point must lie in 2..8, not {self.bits}"),
+            (self.critic_warmup >= 0, "critic_warmup must not be negative"),
+        ])
+
+    @property
+    def fixed_point(self) -> FixedPointConfig:
+        return FixedPointConfig(self.bits, self.weight_shifts)
+
+    def to_dict(self) -> dict:
+        return {"bits": self.bits, "method": self.method.value, "source": self.source,
+                "critic_warmup": self.critic_warmup, "weight_shifts": list(self.weight_shifts)}

@@ -48,3 +48,20 @@ def test_lisan_report_without_torch(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "fig2.png").stat().st_size > 0
+
+
+def test_train_and_export_answer_help_version_and_bad_flags_without_torch_or_onnx():
+    # Their parsers are plain data (lisan_deploy/config.py); the packages' APIs load on first use.
+    block = "import sys; sys.modules['torch'] = None; sys.modules['onnx'] = None\n"
+    for module, argv, code in [("lisan_deploy.training.cli", ["--version"], 0),
+                               ("lisan_deploy.training.cli", ["--help"], 0),
+                               ("lisan_deploy.training.cli", ["--seed", "-1"], 2),
+                               ("lisan_deploy.training.cli", ["--fine-tune", "sideways"], 2),
+                               ("lisan_deploy.exporters.cli", ["--version"], 0),
+                               ("lisan_deploy.exporters.cli", ["x.pt", "--max-steps", "0"], 2)]:
+        script = block + f"import runpy, sys; sys.argv = ['x', *{argv!r}]; runpy.run_module({module!r}, run_name='__main__')"
+        r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+        assert r.returncode == code, (module, argv, r.stderr)
+        assert "Traceback" not in r.stderr and ("usage:" in r.stderr) == (code == 2), (module, argv, r.stderr)
+    import lisan_deploy.training as training  # the API itself still loads, on first use
+    assert training.build_actor is build_actor

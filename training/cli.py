@@ -8,10 +8,9 @@ import sys
 from typing import Sequence
 
 from lisan_deploy.cli import HelpFormatter, add_version, count, examples, run_main, seed
-from lisan_deploy.config import CODINGS, LATERALS, PRESETS, RESETS, preset_config
+from lisan_deploy.config import CODINGS, LATERALS, PRESETS, RESETS, FineTuneMethod, TD3Config, preset_config
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
-from lisan_deploy.training.finetune import FineTuneMethod
 from lisan_deploy.training.recipe import RECIPES, Recipe
 
 DEFAULT_STEPS = 1_000_000
@@ -57,8 +56,6 @@ TD3_TYPES = {"update_after": count(0), "update_every": count(1)}  # the rest: th
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from lisan_deploy.training.td3 import TD3Config
-
     p = argparse.ArgumentParser(
         prog="lisan-train",
         description="Train a spiking actor (LISAN or a baseline) with TD3. Writes checkpoints (latest.pt, "
@@ -210,7 +207,6 @@ def prepare(args: argparse.Namespace, argv: Sequence[str] | None):
 def run_config(args, argv):
     """The RunConfig of a new training run from parsed flags: the recipe's defaults under the flags given."""
     from lisan_deploy.envs import resolve_env_id
-    from lisan_deploy.training.td3 import TD3Config
     from lisan_deploy.training.train import LoopConfig, RunConfig
 
     given = given_flags(argv)
@@ -232,8 +228,8 @@ def run_config(args, argv):
 
 
 def start_fine_tune(args, argv, steps):
-    from lisan_deploy.training.finetune import FineTuneConfig, check_fine_tunable, load_source
-    from lisan_deploy.training.td3 import TD3Config
+    from lisan_deploy.config import FineTuneConfig
+    from lisan_deploy.training.finetune import check_fine_tunable, load_source
     from lisan_deploy.training.train import LoopConfig, RunConfig, start_run
 
     if args.fixed_point is None or args.init is None:

@@ -11,7 +11,8 @@ start (held fixed, recorded in every checkpoint, used by lisan-export). Througho
 - the observation statistics stay those of the source actor (they are folded into the observation
   quantizer, so moving them would move every integer).
 
-Two methods, one named type:
+Two methods, one named type (`FineTuneMethod`; it and `FineTuneConfig` are plain data in
+lisan_deploy/config.py, so that lisan-train's parser builds without torch):
 
     distill  DAgger-style distillation: the float source actor (the teacher, frozen) labels the states
              the integer actor visits, and the integer actor minimises the mean squared difference of
@@ -26,45 +27,14 @@ Two methods, one named type:
 from __future__ import annotations
 
 import copy
-import enum
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 
-from lisan_deploy.config import ActorConfig, FixedPointConfig, check_config
+from lisan_deploy.config import ActorConfig, FineTuneConfig, FineTuneMethod, FixedPointConfig
 from lisan_deploy.errors import LisanError
-
-
-class FineTuneMethod(str, enum.Enum):
-    DISTILL = "distill"
-    TD3 = "td3"
-
-
-@dataclass
-class FineTuneConfig:
-    bits: int
-    method: FineTuneMethod = FineTuneMethod.DISTILL
-    source: str = ""               # the actor checkpoint or run directory fine-tuning started from
-    critic_warmup: int = 10_000    # td3 from a bare actor: steps of critic-only updates first
-    weight_shifts: tuple[int, ...] = ()  # the exponents K, fixed at the start (post-training export's choice)
-
-    def __post_init__(self) -> None:
-        self.method = FineTuneMethod(self.method)
-        self.weight_shifts = tuple(int(k) for k in self.weight_shifts)
-        check_config("fine-tuning configuration", [
-            (isinstance(self.bits, int) and 2 <= self.bits <= 8, f"--fixed-point must lie in 2..8, not {self.bits}"),
-            (self.critic_warmup >= 0, "critic_warmup must not be negative"),
-        ])
-
-    @property
-    def fixed_point(self) -> FixedPointConfig:
-        return FixedPointConfig(self.bits, self.weight_shifts)
-
-    def to_dict(self) -> dict:
-        return {"bits": self.bits, "method": self.method.value, "source": self.source,
-                "critic_warmup": self.critic_warmup, "weight_shifts": list(self.weight_shifts)}
 
 
 @dataclass

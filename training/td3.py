@@ -1,66 +1,23 @@
-"""TD3 (Fujimoto et al., 2018): the hyperparameters and the whole update in one place.
+"""TD3 (Fujimoto et al., 2018): the whole update in one place.
 
-Models (`actor.py`, `critic.py`), the replay buffer (`buffer.py`) and evaluation (`evaluate.py`) are
-separate pieces; the training loop is `train.py`.
+Its hyperparameters, `TD3Config`, live with the other configurations in lisan_deploy/config.py (no torch
+there, so that lisan-train answers --help or a bad flag without loading torch). Models (`actor.py`,
+`critic.py`), the replay buffer (`buffer.py`) and evaluation (`evaluate.py`) are separate pieces; the
+training loop is `train.py`.
 """
 
 from __future__ import annotations
 
 import copy
-import math
-from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from lisan_deploy.config import check_config
+from lisan_deploy.config import TD3Config
 
 from .buffer import Batch
 from .critic import TwinCritic
-
-
-@dataclass
-class TD3Config:
-    """Defaults are the LISAN paper's (and Fujimoto's) values."""
-
-    actor_lr: float = 1e-3
-    critic_lr: float = 1e-3
-    batch_size: int = 100
-    gamma: float = 0.99
-    tau: float = 0.005
-    policy_delay: int = 2
-    buffer_size: int = 1_000_000
-    expl_noise: float = 0.1
-    target_noise: float = 0.2
-    noise_clip: float = 0.5
-    start_steps: int = 10_000
-    # Updates begin at step `update_after` (None: at start_steps) and come `update_every` at a time
-    # every `update_every` steps: one update per step on average either way (PopSAN's code: 1000, 50).
-    update_after: int | None = None
-    update_every: int = 1
-    critic_hidden: tuple[int, ...] = (256, 256)
-
-    def __post_init__(self) -> None:
-        check_config("TD3 configuration", [
-            (all(math.isfinite(x) and x > 0 for x in (self.actor_lr, self.critic_lr)), "learning rates must be positive"),
-            (self.batch_size >= 1 and self.buffer_size >= self.batch_size,
-             "batch_size must be at least 1 and buffer_size at least batch_size"),
-            (0 <= self.gamma <= 1, "gamma must lie in [0, 1]"),
-            (0 < self.tau <= 1, "tau must lie in (0, 1]"),
-            (self.policy_delay >= 1, "policy_delay must be at least 1"),
-            (all(math.isfinite(x) and x >= 0 for x in (self.expl_noise, self.target_noise, self.noise_clip)),
-             "noise scales and the noise clip must not be negative"),
-            (self.start_steps >= 0, "start_steps must not be negative"),
-            (self.update_after is None or self.update_after >= 0, "update_after must not be negative"),
-            (self.update_every >= 1, "update_every must be at least 1"),
-            (len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1, "critic_hidden needs positive sizes"),
-        ])
-
-    @property
-    def first_update(self) -> int:
-        """The step from which updates happen."""
-        return self.start_steps if self.update_after is None else self.update_after
 
 
 class TD3Agent(nn.Module):
