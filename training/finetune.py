@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from lisan_deploy.config import ActorConfig, FineTuneConfig, FineTuneMethod, FixedPointConfig
+from lisan_deploy.config import ActorConfig, FixedPointConfig
 from lisan_deploy.errors import LisanError
 
 

@@ -29,7 +29,7 @@ import torch
 
 from lisan_deploy.atomic import make_folder, write_text_atomic
 from lisan_deploy.cli import SEED_LIMIT
-from lisan_deploy.config import ActorConfig, check_config
+from lisan_deploy.config import ActorConfig, FineTuneConfig, FineTuneMethod, check_config
 from lisan_deploy.envs import continuous_action_space, make_env, resolve_env_id
 from lisan_deploy.errors import LisanError, shorten
 
@@ -38,8 +38,7 @@ from .buffer import ReplayBuffer
 from .checkpoint import actor_checkpoint, load_torch_file, save_torch_atomic
 from .denormals import flushed_denormals, start_workers_flushed
 from .evaluate import DEAD_SAMPLE, evaluate, evaluate_policy, output_saturation
-from .finetune import (FineTuneConfig, FineTuneMethod, IntegerBehaviour, Source, distill_update, integer_engine,
-                       teacher_of)
+from .finetune import IntegerBehaviour, Source, distill_update, integer_engine, teacher_of
 from .td3 import TD3Agent, TD3Config
 
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes use seeds seed + 10000 + i
