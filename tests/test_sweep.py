@@ -87,7 +87,7 @@ def test_a_sweep_directory_of_another_grid_is_refused_unless_extended(tmp_path):
 def sweep_cmd(sweep_dir):
     return [sys.executable, "-m", "lisan_deploy.training.sweep_cli", str(sweep_dir), "--env", "Pendulum-v1",
             "--preset", "popsan", "dan", "--seeds", "0-1", "--cpus", "2", "--refresh", "1",
-            "--set", "steps=1800", "--set", "eval-every=600", "--set", "eval-episodes=1", "--set", "start-steps=400",
+            "--set", "steps=1200", "--set", "eval-every=400", "--set", "eval-episodes=1", "--set", "start-steps=200",
             "--set", "hidden=32 32", "--set", "buffer-size=5000"]
 
 
@@ -107,7 +107,7 @@ def test_a_killed_sweep_started_again_skips_finished_trials_and_resumes_the_othe
     deadline = time.monotonic() + 300
     try:
         # Kill the driver once two trials have a resume point past their first evaluation.
-        while sum(resume_step(d) >= 600 for d in trial_dirs) < 2:
+        while sum(resume_step(d) >= 400 for d in trial_dirs) < 2:
             assert proc.poll() is None, proc.stdout.read().decode()
             assert time.monotonic() < deadline, "no resume point within 5 minutes"
             time.sleep(0.5)
@@ -116,18 +116,18 @@ def test_a_killed_sweep_started_again_skips_finished_trials_and_resumes_the_othe
         proc.wait()
     time.sleep(1)  # the killed processes are gone before their files are read
     at_kill = {d: resume_step(d) for d in trial_dirs}
-    assert any(0 < s < 1800 for s in at_kill.values())
+    assert any(0 < s < 1200 for s in at_kill.values())
     done = subprocess.run(sweep_cmd(sweep_dir), capture_output=True, text=True, env=env, timeout=400)
     assert done.returncode == 0, done.stderr
     assert "4 of 4 trials done" in done.stderr
     for d in trial_dirs:
         status = read_status(d)
-        assert status["state"] == "done" and status["step"] == 1800
-        if 0 < at_kill[d] < 1800:
+        assert status["state"] == "done" and status["step"] == 1200
+        if 0 < at_kill[d] < 1200:
             assert status["started_at"] == at_kill[d], d  # resumed from its resume point, not retrained
         with open(d / "curve.csv") as f:
             steps = [int(r["step"]) for r in csv.DictReader(f)]
-        assert steps == [600, 1200, 1800], d  # nothing lost, nothing evaluated twice
+        assert steps == [400, 800, 1200], d  # nothing lost, nothing evaluated twice
     # Started again once more: nothing left to run, and no Ray is started for it.
     again = subprocess.run(sweep_cmd(sweep_dir), capture_output=True, text=True, env=env, timeout=120)
     assert again.returncode == 0 and "4 done, 0 to run" in again.stderr
@@ -137,7 +137,7 @@ def test_a_killed_sweep_started_again_skips_finished_trials_and_resumes_the_othe
 def test_a_failing_trial_stops_no_other_and_is_listed(tmp_path):
     sweep_dir = tmp_path / "sweep"
     cmd = sweep_cmd(sweep_dir)
-    cmd[cmd.index("steps=1800")] = "steps=400"
+    cmd[cmd.index("steps=1200")] = "steps=400"
     # A run directory in the way of one trial (a file where its folder goes) makes that trial fail.
     (sweep_dir / "Pendulum-v1" / "dan").mkdir(parents=True)
     (sweep_dir / "Pendulum-v1" / "dan" / "s1").write_text("in the way")
@@ -153,7 +153,7 @@ def test_a_failing_trial_stops_no_other_and_is_listed(tmp_path):
 def test_a_batched_sweep_trains_each_configuration_as_one_group_in_the_report_layout(tmp_path):
     sweep_dir = tmp_path / "sweep"
     cmd = sweep_cmd(sweep_dir)
-    cmd[cmd.index("steps=1800")] = "steps=1200"
+    cmd[cmd.index("steps=1200")] = "steps=800"
     cmd[cmd.index("popsan"):cmd.index("popsan") + 2] = ["dan"]  # one preset: one task of two seeds
     done = subprocess.run(cmd + ["--batch-seeds"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
@@ -165,7 +165,7 @@ def test_a_batched_sweep_trains_each_configuration_as_one_group_in_the_report_la
 
     groups, missing = read_sweep(sweep_dir)
     assert not missing and len(groups) == 1 and len(groups[0].curves) == 2
-    assert table2(groups)[0].at_step in (600, 1200)
+    assert table2(groups)[0].at_step in (400, 800)
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)  # the stored grid batches
     assert again.returncode == 2 and "another grid" in again.stderr
 
