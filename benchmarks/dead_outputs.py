@@ -1,0 +1,213 @@
+"""How often a spiking actor's output population dies early in training, seed by seed.
+
+Trains N seeds of one lisan-train configuration to --steps (default 40k: the deaths in the Table 2
+record happen between steps 20k and 30k) and reports, per seed, whether the output population is dead
+at each --check step (every output neuron silent or firing at every timestep on the last 1,000 stored
+observations: out_never + out_always = 1 in curve.csv), the return there and the best return.
+Every 500 steps each seed also records training/diagnostics.py's measurements (surrogate mass,
+voltages, drive, decoder weights, gradients, the critic's action gradient) in diagnostics.csv.
+
+    python benchmarks/dead_outputs.py runs/dead/lisan --seeds 0-9 -- --preset lisan --actor-lr 1e-4
+    python benchmarks/dead_outputs.py runs/dead/lisan --report-only      # the table of a folder as it is
+    python benchmarks/dead_outputs.py runs/dead/lisan --seeds 0-9        # started again: resumes every seed
+
+OUT/bench.json records the flags; OUT/s<seed>/ is each seed's lisan-train run folder (resumable: a
+killed benchmark started again continues every unfinished seed from its resume.pt). --jobs seeds train
+at once, one torch thread each. The table goes to stdout and, with --json, to a file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import csv
+import json
+import multiprocessing
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
+
+from lisan_deploy.atomic import make_folder, write_text_atomic  # noqa: E402
+from lisan_deploy.cli import count, parse_seeds, run_main  # noqa: E402
+from lisan_deploy.errors import LisanError  # noqa: E402
+from report import add_json_flag, print_report  # noqa: E402
+
+BENCH_FILE = "bench.json"
+DIAGNOSTICS = "diagnostics.csv"
+DEAD = 0.9999  # out_never + out_always at or above this: every output neuron silent or saturated
+
+
+def read_rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        return [{k: (float(v) if v not in ("", None) else None) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+class DiagnosticsLog:
+    """A lisan-train observer: training/diagnostics.py's measurements every call, into diagnostics.csv
+    (rewritten atomically; rows past the step a resumed run restarts from are dropped)."""
+
+    def __init__(self, path: Path, start_step: int):
+        self.path = path
+        self.rows = [r for r in read_rows(path) if r["step"] <= start_step]
+
+    def __call__(self, trainer) -> None:
+        from lisan_deploy.training.diagnostics import actor_diagnostics
+        from lisan_deploy.training.evaluate import DEAD_SAMPLE
+
+        if self.rows and self.rows[-1]["step"] >= trainer.step:
+            return
+        obs = trainer.buffer.recent_obs(DEAD_SAMPLE)
+        row = {"step": trainer.step, "updates": trainer.agent.updates}
+        row.update(actor_diagnostics(trainer.agent.actor, trainer.agent.critic, obs))
+        self.rows.append(row)
+        import io
+
+        out = io.StringIO()
+        writer = csv.DictWriter(out, fieldnames=list(self.rows[-1]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(self.rows)
+        write_text_atomic(self.path, out.getvalue())
+
+
+def last_step(run_dir: Path) -> int:
+    rows = read_rows(run_dir / "curve.csv")
+    return int(rows[-1]["step"]) if rows else 0
+
+
+def train_seed(run_dir: str, seed: int, flags: list[str], steps: int) -> int:
+    """Train (or resume) one seed's run folder to `steps`, recording diagnostics. Runs in a worker."""
+    from lisan_deploy.training.cli import build_parser, prepare
+
+    run_dir = Path(run_dir)
+    if last_step(run_dir) >= steps:
+        return seed
+    if (run_dir / "run.json").exists():
+        argv = ["--resume", str(run_dir), "--quiet"]
+    else:
+        argv = [*flags, "--seed", str(seed), "--steps", str(steps), "--out", str(run_dir), "--threads", "1", "--quiet"]
+    trainer = prepare(build_parser().parse_args(argv), argv)
+    trainer.observer = DiagnosticsLog(run_dir / DIAGNOSTICS, trainer.step)
+    trainer.train(progress=False)
+    return seed
+
+
+def seed_summary(run_dir: Path, checks: list[int]) -> dict:
+    rows = {int(r["step"]): r for r in read_rows(run_dir / "curve.csv")}
+    out = {"dead": {}, "return": {}, "silent": {}, "saturated": {}}
+    for step in checks:
+        r = rows.get(step)
+        if r is None or r["out_never"] is None:
+            continue
+        out["dead"][step] = r["out_never"] + r["out_always"] >= DEAD
+        out["return"][step] = r["eval_return"]
+        out["silent"][step], out["saturated"][step] = r["out_never"], r["out_always"]
+    out["best"] = max((r["eval_return"] for r in rows.values()), default=None)
+    out["reached"] = max(rows, default=0)
+    return out
+
+
+def report(out_dir: Path, seeds: list[int], checks: list[int], flags: list[str]) -> tuple[str, dict]:
+    per_seed = {s: seed_summary(out_dir / f"s{s}", checks) for s in seeds}
+    head = "seed  " + "  ".join(f"dead@{c // 1000}k" for c in checks) + \
+        f"  silent/saturated@{checks[-1] // 1000}k  return@{checks[-1] // 1000}k      best"
+    lines = [f"{' '.join(flags) or 'lisan-train defaults'}; {len(seeds)} seeds", head]
+    for s, r in per_seed.items():
+        cells = [("yes" if r["dead"][c] else "no").rjust(len(f"dead@{c // 1000}k")) if c in r["dead"]
+                 else "-".rjust(len(f"dead@{c // 1000}k")) for c in checks]
+        last = checks[-1]
+        sat = f"{r['silent'][last]:.0%}/{r['saturated'][last]:.0%}" if last in r["silent"] else "-"
+        ret = f"{r['return'][last]:.1f}" if last in r["return"] else "-"
+        best = f"{r['best']:.1f}" if r["best"] is not None else "-"
+        lines.append(f"{s:>4}  " + "  ".join(cells) + f"  {sat:>21}  {ret:>10}  {best:>8}")
+    done = [r for r in per_seed.values() if checks[-1] in r["dead"]]
+    dead = {c: sum(bool(r["dead"].get(c)) for r in per_seed.values()) for c in checks}
+    lines.append("dead: " + ", ".join(f"{dead[c]} of {sum(c in r['dead'] for r in per_seed.values())} at "
+                                      f"{c // 1000}k" for c in checks))
+    if done:
+        import numpy as np
+
+        rets = np.array([r["return"][checks[-1]] for r in done])
+        lines.append(f"return at {checks[-1] // 1000}k: mean {rets.mean():.1f}, median {np.median(rets):.1f} "
+                     f"over {len(done)} seeds (each the mean of the evaluation's episodes)")
+    results = {"flags": flags, "checks": checks,
+               "seeds": {str(s): {k: ({str(c): v for c, v in r[k].items()} if isinstance(r[k], dict) else r[k])
+                                  for k in r} for s, r in per_seed.items()},
+               "dead": {str(c): dead[c] for c in checks}}
+    return "\n".join(lines), results
+
+
+def open_bench(out_dir: Path, args, flags: list[str]) -> dict:
+    """The benchmark's record in OUT: written on the first start, checked against on later ones."""
+    path = out_dir / BENCH_FILE
+    wanted = {"flags": flags, "steps": args.steps, "checks": args.check}
+    if path.is_file():
+        have = json.loads(path.read_text())
+        given = {k: v for k, v in wanted.items() if (k != "flags" or flags)}
+        clash = [k for k, v in given.items() if have.get(k) != v]
+        if clash:
+            raise LisanError(f"{out_dir} holds a benchmark with other {', '.join(clash)} "
+                             f"({have}): give another folder")
+        return have
+    if args.report_only:
+        raise LisanError(f"{out_dir} holds no dead-output benchmark ({BENCH_FILE})")
+    make_folder(out_dir)
+    write_text_atomic(path, json.dumps(wanted, indent=2) + "\n")
+    return wanted
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    flags = argv[argv.index("--") + 1:] if "--" in argv else []
+    own = argv[:argv.index("--")] if "--" in argv else argv
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                usage="dead_outputs.py OUT [--seeds S] [--steps N] [--jobs J] [-- lisan-train flags]")
+    p.add_argument("out", type=Path, help="the benchmark's folder (one lisan-train run folder per seed)")
+    p.add_argument("--seeds", default="0-9", help="seeds: a range 0-9 or a list 0,3,5")
+    p.add_argument("--steps", type=count(1), default=40_000, help="environment steps per seed")
+    p.add_argument("--check", type=count(1), nargs="+", default=[20_000, 30_000, 40_000],
+                   help="steps at which the table says whether the output population is dead (evaluation steps)")
+    p.add_argument("--jobs", type=count(1), default=2, help="seeds trained at once (one torch thread each)")
+    p.add_argument("--report-only", action="store_true", help="train nothing: the table of the folder as it is")
+    add_json_flag(p)
+    args = p.parse_args(own)
+    seeds = parse_seeds(args.seeds)
+    bench = open_bench(args.out, args, flags)
+    flags, args.steps, args.check = bench["flags"], bench["steps"], bench["checks"]
+    if not args.report_only:
+        train_all(args.out, seeds, flags, args.steps, args.jobs, args.check)
+    table, results = report(args.out, seeds, args.check, flags)
+    print_report(table, results, args.json)
+    return 0
+
+
+def train_all(out_dir: Path, seeds: list[int], flags: list[str], steps: int, jobs: int, checks: list[int]) -> None:
+    pending = [s for s in seeds if last_step(out_dir / f"s{s}") < steps]
+    print(f"{len(seeds) - len(pending)} of {len(seeds)} seeds already finished; training {len(pending)}, "
+          f"{jobs} at a time", file=sys.stderr, flush=True)
+    ctx = multiprocessing.get_context("spawn")
+    started = time.perf_counter()
+    with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+        futures = {pool.submit(train_seed, str(out_dir / f"s{s}"), s, flags, steps): s for s in pending}
+        seen = {s: last_step(out_dir / f"s{s}") for s in pending}
+        while futures:
+            done, _ = concurrent.futures.wait(futures, timeout=30, return_when=concurrent.futures.FIRST_COMPLETED)
+            for s in list(seen):
+                step = last_step(out_dir / f"s{s}")
+                if step != seen[s]:
+                    seen[s] = step
+                    r = seed_summary(out_dir / f"s{s}", sorted({*checks, step}))
+                    dead = "dead" if r["dead"].get(step) else "alive"
+                    print(f"[{time.perf_counter() - started:7.0f} s] s{s} at step {step}: output {dead}, "
+                          f"return {r['return'].get(step, float('nan')):.1f}", file=sys.stderr, flush=True)
+            for f in done:
+                s = futures.pop(f)
+                f.result()  # a failed seed stops the benchmark with its error
+                seen.pop(s, None)
+
+
+if __name__ == "__main__":
+    sys.exit(run_main("dead_outputs.py", main))
