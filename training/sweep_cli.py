@@ -50,8 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="add this grid's trials to the sweep already in SWEEP_DIR (otherwise a different grid "
                         "is refused)")
     p.add_argument("--address", default=None,
-                   help="an existing Ray cluster (ray://host:10001 or auto); SWEEP_DIR must be a path every node "
-                        "sees, with lisan-deploy installed on each. Default: a local Ray on this machine")
+                   help="an existing Ray cluster: from one of its nodes its GCS address (host:6379) or auto, from "
+                        "elsewhere ray://host:10001 (Ray Client: pip install 'ray[client]'); SWEEP_DIR must be a path "
+                        "every node sees, with lisan-deploy installed on each. Default: a local Ray on this machine")
     p.add_argument("--cpus", type=count(1), default=None,
                    help="local Ray: CPUs it may use (default: all of this machine's)")
     p.add_argument("--cpus-per-trial", type=count(1), default=1,
@@ -167,6 +168,38 @@ class Display:
 
 
 # -- running -----------------------------------------------------------------------------------------
+CONNECT_TIMEOUT_S = 5.0  # how long --address may take to accept a TCP connection
+
+
+def check_address(address: str | None) -> None:
+    """Refuse an --address that cannot work, in one line and before anything is written: a ray:// address
+    without Ray Client's package, a malformed one, or one where nothing accepts a connection within
+    CONNECT_TIMEOUT_S (Ray itself would wait for it without end)."""
+    if address is None or address in ("auto", "local"):
+        return
+    import importlib.util
+    import socket
+
+    client = address.startswith("ray://")
+    if client and importlib.util.find_spec("grpc") is None:
+        raise LisanError(f"--address {address}: a ray:// address needs Ray Client, which plain ray lacks: "
+                         "pip install 'ray[client]' (or, on a node of the cluster, give its GCS address "
+                         "host:6379 or auto)")
+    host, colon, port = address.removeprefix("ray://").rpartition(":")
+    host = host.strip("[]")  # [::1]:6379
+    if not colon or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise LisanError(f"--address {address}: write host:port (a GCS address, e.g. 10.0.0.1:6379), "
+                         "ray://host:port or auto")
+    try:
+        socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except socket.timeout:
+        raise LisanError(f"--address {address}: no answer within {CONNECT_TIMEOUT_S:g} s; is a Ray cluster "
+                         "running there (ray start --head) and reachable from here?") from None
+    except OSError as exc:
+        raise LisanError(f"--address {address}: cannot connect ({exc.strerror or exc}); is a Ray cluster running "
+                         "there (ray start --head)?") from None
+
+
 def start_ray(args):
     try:
         import ray
@@ -174,11 +207,16 @@ def start_ray(args):
         raise LisanError("lisan-sweep needs Ray: pip install 'lisan-deploy[sweep]'") from None
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
     kwargs = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
-    if args.address:
-        ray.init(address=args.address, **kwargs)
-    else:
-        # A small object store: the trials exchange only their summaries.
-        ray.init(num_cpus=args.cpus or os.cpu_count(), object_store_memory=100 * 2**20, **kwargs)
+    try:
+        if args.address:
+            ray.init(address=args.address, **kwargs)
+        else:
+            # A small object store: the trials exchange only their summaries.
+            ray.init(num_cpus=args.cpus or os.cpu_count(), object_store_memory=100 * 2**20, **kwargs)
+    except (ConnectionError, ValueError, RuntimeError, TimeoutError) as exc:
+        where = f"the Ray cluster at {args.address}" if args.address else "a local Ray"
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise LisanError(f"cannot start or join {where}: {shorten(first, 300)}") from None
     return ray
 
 
@@ -195,13 +233,16 @@ def _interrupt(signum, frame):
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    check_address(args.address)
     sweep_dir = Path(args.sweep_dir)
     grid = grid_from_args(args)
     grid, all_trials = open_sweep(sweep_dir, grid, args.extend)
     trials = make_tasks(all_trials, grid.batch_seeds)
     totals = check_trials(trials, sweep_dir)
-    save_sweep(sweep_dir, grid, all_trials)
     pending = [t for t in trials if read_status(sweep_dir / t.name)["state"] != "done"]
+    # Ray first: a cluster that cannot be joined leaves no sweep folder behind.
+    ray = start_ray(args) if pending else None
+    save_sweep(sweep_dir, grid, all_trials)
     # Seed by seed: a sweep cut short has every model at its first seeds rather than some at all of theirs.
     seed_rank = {s: i for i, s in enumerate(grid.seeds)}
     pending.sort(key=lambda t: seed_rank.get(t.trials[0].seed, len(seed_rank)))
@@ -211,7 +252,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     display = Display(args.quiet, args.refresh)
     failures: dict[str, str] = {}
     if pending:
-        ray = start_ray(args)
         import signal
 
         # `kill` (a scheduler's stop) ends the sweep as Ctrl-C does; set after Ray's own handler.
