@@ -38,10 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="lisan-export",
         description="Convert a lisan-deploy actor checkpoint into a fixed-point spiking netlist (JSON) and an "
-                    "integer ONNX model (--int8 or --bits N), or into a float ONNX model (no --int8/--bits).",
+                    "integer ONNX model (--int8 or --bits N), or into a float ONNX model (no --int8/--bits). "
+                    "A DAN actor (an MLP) exports to float ONNX only.",
         epilog=examples("lisan-export runs/lisan-hopper/best.pt --int8        # netlist + integer ONNX, 8-bit weights",
                         "lisan-export runs/lisan-hopper/best.pt --bits 4 --out-dir out",
-                        "lisan-export runs/lisan-hopper/best.pt               # float ONNX of the float actor"),
+                        "lisan-export runs/lisan-hopper/best.pt               # float ONNX of the float actor",
+                        "lisan-export examples/hopper-dan/actor.pt            # a DAN (MLP) actor: float ONNX only"),
         formatter_class=HelpFormatter)
     add_version(p)
     p.add_argument("checkpoint", help="actor checkpoint written by lisan-train or lisan-import (.pt)")
@@ -83,7 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from lisan_deploy.rollout import rollout_observations
 
     from .calibrate import spike_statistics
-    from .float_spec import spec_from_actor
+    from .float_spec import mlp_spec_from_actor, spec_from_actor
     from .netlist_export import build_netlist, file_sha256
 
     ckpt_path = Path(args.checkpoint)
@@ -95,6 +97,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise LisanError(f"{ckpt_path} is {what}, not an actor checkpoint (.pt): lisan-export takes the "
                              "checkpoint (a netlist runs with lisan-run)")
     actor, ckpt = load_actor(ckpt_path)
+    dan = actor.config.architecture == "dan"
+    if dan and bits is not None:
+        raise LisanError(f"{ckpt_path} is a DAN actor (an MLP, no spiking neurons): it has no integer spiking "
+                         "netlist (--int8/--bits); lisan-export without them writes its float ONNX model")
+    if dan and args.nir:
+        raise LisanError(f"{ckpt_path} is a DAN actor (an MLP, no spiking neurons): NIR here carries spiking "
+                         "layers (Affine -> CubaLIF); lisan-export without --nir writes its float ONNX model")
     # A fixed-point checkpoint is its integer actor: the width and exponents it was trained at, exactly.
     fixed = checkpoint_fixed_point(ckpt, ckpt_path)
     weight_shifts = None
@@ -103,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise LisanError(f"{ckpt_path} was fine-tuned at {fixed.bits} bits; --bits {bits} would export another "
                              f"actor (give --bits {fixed.bits}, or nothing)")
         bits, weight_shifts = fixed.bits, fixed.weight_shifts
-    spec = spec_from_actor(actor)
+    spec = mlp_spec_from_actor(actor) if dan else spec_from_actor(actor)
     out_dir = Path(args.out_dir) if args.out_dir else ckpt_path.parent
     stem = ckpt_path.stem if args.name is None else args.name
     if not stem or stem in (".", "..") or "/" in stem or os.sep in stem:

@@ -1,8 +1,9 @@
 """A float32 ONNX model of the float actor, for comparison with the integer model.
 
-The same equations as training/ (encoders.py, neurons.py, decoder.py), written with ONNX float ops;
-it is built from the actor's parameters rather than traced, so it needs no torch exporter.
-Inputs `obs` float32 (batch, obs_dim); outputs `action` and, per layer, `spikes_l` (T, batch, N).
+The same equations as training/ (encoders.py, neurons.py, decoder.py; actor.py's DeepActor for DAN),
+written with ONNX float ops; it is built from the actor's parameters rather than traced, so it needs no
+torch exporter. Input `obs` float32 (batch, obs_dim); outputs `action` (batch, act_dim) and, for a
+spiking actor, per layer `spikes_l` (T, batch, N).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import onnx
 
 from lisan_deploy.config import OBS_NORM_EPS
 
-from .float_spec import FloatActorSpec
+from .float_spec import FloatActorSpec, FloatMLPSpec
 from .onnx_graph import FLOAT, GraphBuilder
 
 
@@ -20,16 +21,39 @@ def _f32(x) -> np.ndarray:
     return np.asarray(x, dtype=np.float32)
 
 
-def build_float_onnx(spec: FloatActorSpec) -> onnx.ModelProto:
+def _normalised(g: GraphBuilder, spec: FloatActorSpec | FloatMLPSpec) -> str:
+    """The input `obs`, normalised as the actor does: clip((x - mean) / sqrt(var + eps), -clip, clip)."""
     cfg = spec.config
-    g = GraphBuilder("lisan_float_actor")
-    T = cfg.timesteps
-    obs = g.input("obs", FLOAT, ["batch", cfg.obs_dim])
-    z = obs
-    if cfg.obs_norm:  # z = clip((x - mean) / sqrt(var + eps), -clip, clip)
+    z = g.input("obs", FLOAT, ["batch", cfg.obs_dim])
+    if cfg.obs_norm:
         z = g.op("Div", g.op("Sub", z, g.const(_f32(spec.obs_mean), "obs_mean")),
                  g.const(_f32(np.sqrt(spec.obs_var + OBS_NORM_EPS)), "obs_std"))
         z = g.op("Clip", z, g.const(_f32(-cfg.obs_clip)), g.const(_f32(cfg.obs_clip)))
+    return z
+
+
+def build_mlp_onnx(spec: FloatMLPSpec) -> onnx.ModelProto:
+    """A DAN actor: relu hidden layers, tanh output times the action limit."""
+    cfg = spec.config
+    g = GraphBuilder("lisan_float_actor")
+    x = _normalised(g, spec)
+    last = len(spec.weights) - 1
+    for li, (w, b) in enumerate(zip(spec.weights, spec.biases)):
+        x = g.op("Add", g.op("MatMul", x, g.const(_f32(w.T), f"w{li}")), g.const(_f32(b), f"b{li}"))
+        if li < last:
+            x = g.op("Relu", x)
+    action = g.op("Mul", g.op("Tanh", x), g.const(_f32(cfg.act_limit)))
+    g.output(action, "action", FLOAT, ["batch", cfg.act_dim])
+    return g.model("lisan-deploy float DAN actor (MLP)", {"format": "lisan-float-onnx", "preset": cfg.preset})
+
+
+def build_float_onnx(spec: FloatActorSpec | FloatMLPSpec) -> onnx.ModelProto:
+    if isinstance(spec, FloatMLPSpec):
+        return build_mlp_onnx(spec)
+    cfg = spec.config
+    g = GraphBuilder("lisan_float_actor")
+    T = cfg.timesteps
+    z = _normalised(g, spec)
     # A = exp(-0.5 (z - mu)^2 / sigma^2)
     diff = g.op("Sub", g.op("Unsqueeze", z, g.const(np.array([2], np.int64))), g.const(_f32(spec.enc_mean), "enc_mean"))
     a = g.op("Exp", g.op("Div", g.op("Mul", g.op("Mul", diff, diff), g.const(_f32(-0.5))),

@@ -51,6 +51,8 @@ def runs(tmp_path_factory):
         "corrupt checkpoint": ("--int8", d / "corrupt.pt"),
         "plain state dict": ("--int8", d / "plain.pt"),
         "dan preset": ("--int8", d / "dan.pt"),
+        "dan nir": ("--nir", d / "dan.pt"),
+        "dan float": ("--out-dir", "tmpdan", ROOT / "examples" / "hopper-dan" / "actor.pt"),
         "bits 9": ("--bits", 9, ckpt),
         "bits 1 missing checkpoint": ("--bits", 1, d / "nope.pt"),
         "int8 and bits 4": ("--int8", "--bits", 4, ckpt),
@@ -117,11 +119,33 @@ def test_float_export(runs):
     np.testing.assert_allclose(action, want, atol=1e-4, rtol=0)
 
 
+def test_a_dan_actor_exports_to_float_onnx_that_acts_as_the_torch_actor(runs):
+    """The shipped DAN actor, as README and --help promise: `lisan-export examples/hopper-dan/actor.pt`."""
+    from lisan_deploy.training.checkpoint import load_actor
+
+    d, results = runs
+    proc = results["dan float"]
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    path = d / "tmpdan" / "actor.float.onnx"
+    assert proc.stdout.strip() == str(Path("tmpdan") / "actor.float.onnx") and os.listdir(d / "tmpdan") == [path.name]
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert [o.name for o in sess.get_outputs()] == ["action"]
+    actor, _ = load_actor(ROOT / "examples" / "hopper-dan" / "actor.pt")
+    mean, std = actor.obs_norm.mean.numpy(), actor.obs_norm.var.sqrt().numpy()
+    obs = (mean + std * np.random.default_rng(3).normal(0, 2, (300, 11))).astype(np.float32)  # clipped at times
+    (action,) = sess.run(None, {"obs": obs})
+    with torch.no_grad():
+        want = actor(torch.as_tensor(obs)).numpy()
+    assert action.shape == (300, 3) and np.abs(want).max() > 0.5
+    np.testing.assert_allclose(action, want, atol=1e-5, rtol=0)
+
+
 @pytest.mark.parametrize("case,needle", [
     ("missing file", "not found"),
     ("corrupt checkpoint", "not a readable checkpoint"),
     ("plain state dict", "not a lisan-deploy actor checkpoint"),
-    ("dan preset", "not a spiking actor"),
+    ("dan preset", "DAN actor (an MLP, no spiking neurons): it has no integer spiking netlist (--int8/--bits)"),
+    ("dan nir", "DAN actor (an MLP, no spiking neurons): NIR here carries spiking layers"),
     ("int8 and bits 4", "--int8 means --bits 8"),
 ])
 def test_bad_input_gives_one_line(runs, case, needle):
