@@ -53,7 +53,7 @@ def variants(module, p: NeuronParams):
         return module.forward(ff, lat, p.current_decay, p.voltage_decay, p.threshold, hard)
 
     def backward(g, s, v, lat):
-        return module.backward(g, s, v, lat, p.current_decay, p.voltage_decay, p.threshold, p.window, hard)
+        return module.backward(g, s, v, lat, p.current_decay, p.voltage_decay, p.threshold, p.window, hard, p.surrogate.code)
 
     return forward, backward
 

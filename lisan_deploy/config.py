@@ -18,6 +18,31 @@ from .errors import LisanError
 from .fixedpoint.reset import RESETS, Reset
 
 CODINGS = ("pop", "pop-det", "pop-poisson", "pop-uniform")
+
+
+class Surrogate(str, enum.Enum):
+    """The derivative dO/dV that training uses in place of the spike's (a step, whose derivative is zero
+    almost everywhere). The forward spike O = [V > Vth] is the same under every shape, and so is the
+    actor that is exported and deployed: the surrogate shapes only how the weights were learned. With
+    x = V - Vth and w the surrogate window (`surrogate_window`):
+
+    - `rectangle`:    dO/dV = [|x| < w]                     (LISAN eq. 9, PopSAN's code). Zero outside
+                      the window: a neuron whose voltage stays outside it for every input learns nothing.
+    - `fast-sigmoid`: dO/dV = 1 / (1 + |x| / w)^2           (SuperSpike: Zenke & Ganguli, Neural Comput.
+                      30(6), 2018). The rectangle's peak (1) and area (2 w), with tails that fall as
+                      1/x^2 and never reach zero.
+    """
+
+    RECTANGLE = "rectangle"
+    FAST_SIGMOID = "fast-sigmoid"
+
+    @property
+    def code(self) -> int:
+        """The shape's number in the native kernel (training/csrc/spiking_recurrence.cpp)."""
+        return list(Surrogate).index(self)
+
+
+SURROGATES = tuple(s.value for s in Surrogate)
 LATERALS = ("none", "full", "band")
 ARCHITECTURES = ("spiking", "dan")
 
@@ -55,6 +80,7 @@ class ActorConfig:
     lateral: str = "full"
     lateral_k: int = 8  # neighbours per neuron for the `band` topology
     lateral_init_std: float = 0.05
+    surrogate: Surrogate = Surrogate.RECTANGLE  # the training gradient's shape (Surrogate's docstring)
     surrogate_window: float = 0.5
     # observation normalisation (running z-score, clipped)
     obs_norm: bool = True
@@ -69,11 +95,15 @@ class ActorConfig:
         object.__setattr__(self, "mean_range", tuple(float(m) for m in self.mean_range))
         if self.reset in RESETS:
             object.__setattr__(self, "reset", Reset(self.reset))
+        if self.surrogate in SURROGATES:
+            object.__setattr__(self, "surrogate", Surrogate(self.surrogate))
         checks = [
             (self.architecture in ARCHITECTURES, f"architecture must be one of {ARCHITECTURES}, not {self.architecture!r}"),
             (self.coding in CODINGS, f"coding must be one of {', '.join(CODINGS)}, not {self.coding!r}"),
             (self.reset in RESETS, f"reset must be one of {', '.join(RESETS)}, not {self.reset!r}"),
             (self.lateral in LATERALS, f"lateral must be one of {', '.join(LATERALS)}, not {self.lateral!r}"),
+            (self.surrogate in SURROGATES,
+             f"surrogate must be one of {', '.join(SURROGATES)}, not {self.surrogate!r}"),
             (len(self.hidden) >= 1 and min(self.hidden) > 0, "hidden needs at least one positive layer size"),
             (self.timesteps >= 1, "timesteps must be at least 1"),
             (self.encoder_pop >= 1 and self.decoder_pop >= 1, "populations must have at least one neuron"),
@@ -114,6 +144,7 @@ class ActorConfig:
         d["hidden"] = list(self.hidden)
         d["mean_range"] = list(self.mean_range)
         d["reset"] = self.reset.value if isinstance(self.reset, Reset) else self.reset
+        d["surrogate"] = self.surrogate.value if isinstance(self.surrogate, Surrogate) else self.surrogate
         return d
 
     @classmethod
@@ -122,7 +153,8 @@ class ActorConfig:
         unknown = set(d) - names
         if unknown:
             raise LisanError(f"unknown actor configuration fields: {', '.join(sorted(unknown))}")
-        return cls(**d)
+        # A configuration written before the surrogate had a choice trained with the rectangle.
+        return cls(**{"surrogate": Surrogate.RECTANGLE.value, **d})
 
     def replace(self, **changes) -> "ActorConfig":
         return dataclasses.replace(self, **changes)
@@ -201,6 +233,9 @@ class TD3Config:
     update_after: int | None = None
     update_every: int = 1
     critic_hidden: tuple[int, ...] = (256, 256)
+    # The actor's learning rate rises linearly from 0 to actor_lr over the first `actor_lr_warmup` updates
+    # (0: actor_lr from the first update), while the critics learn what the random-action data says.
+    actor_lr_warmup: int = 0
 
     def __post_init__(self) -> None:
         check_config("TD3 configuration", [
@@ -215,8 +250,15 @@ class TD3Config:
             (self.start_steps >= 0, "start_steps must not be negative"),
             (self.update_after is None or self.update_after >= 0, "update_after must not be negative"),
             (self.update_every >= 1, "update_every must be at least 1"),
+            (self.actor_lr_warmup >= 0, "actor_lr_warmup must not be negative"),
             (len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1, "critic_hidden needs positive sizes"),
         ])
+
+    def actor_lr_at(self, updates: int) -> float:
+        """The actor's learning rate at TD3 update number `updates` (1 for the first)."""
+        if self.actor_lr_warmup <= 0 or updates >= self.actor_lr_warmup:
+            return self.actor_lr
+        return self.actor_lr * updates / self.actor_lr_warmup
 
     @property
     def first_update(self) -> int:

@@ -26,9 +26,10 @@ def curve(run_dir, column="eval_return"):
         return [r[column] for r in csv.DictReader(f)]
 
 
-@pytest.mark.parametrize("preset", ["popsan", "lisan", "dan"])
-def test_a_group_of_one_seed_is_the_single_run_bit_for_bit(tmp_path, preset):
-    args = [*TINY, "--preset", preset, "--steps", "1200"]
+@pytest.mark.parametrize("preset,extra", [("popsan", []), ("lisan", []), ("dan", []),
+                                          ("lisan", ["--surrogate", "fast-sigmoid", "--actor-lr-warmup", "500"])])
+def test_a_group_of_one_seed_is_the_single_run_bit_for_bit(tmp_path, preset, extra):
+    args = [*TINY, "--preset", preset, "--steps", "1200", *extra]
     main(args + ["--seeds", "3", "--out", str(tmp_path / "group")])
     main(args + ["--seed", "3", "--out", str(tmp_path / "single")])
     group, single = tmp_path / "group" / "s3", tmp_path / "single"

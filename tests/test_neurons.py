@@ -14,13 +14,13 @@ import itertools
 import pytest
 import torch
 
-from lisan_deploy.config import preset_config
+from lisan_deploy.config import Surrogate, preset_config
 from lisan_deploy.training.actor import SpikingActor, build_actor
 from lisan_deploy.training.native import native_recurrence
 from lisan_deploy.training.neurons import (NeuronParams, SpikingLayer, SpikingRecurrence, lateral_mask, recurrence_backward_python,
                               run_dynamics_python)
 from lisan_deploy.training.reference import reference_policy
-from lisan_deploy.training.surrogate import SpikeFunction
+from lisan_deploy.training.surrogate import SpikeFunction, surrogate
 
 A, BETA, VTH, WIN = 0.5, 0.75, 0.5, 0.5  # current decay differs from voltage decay on purpose
 
@@ -180,6 +180,28 @@ def test_spike_function_surrogate(threshold, window):
     torch.testing.assert_close(v.grad, torch.tensor([0, 2.0, 3.0, 4.0, 5.0, 6.0, 0], dtype=torch.float64))
 
 
+def test_spike_function_fast_sigmoid_by_hand():
+    """dO/dV = 1 / (1 + |V - Vth| / w)^2 with Vth = 0.5, w = 0.5: at |x| = 0, 0.5, 1.5, 4.5 the factors
+    1 + |x|/w are 1, 2, 4, 10, so the gradients are 1, 1/4, 1/16, 1/100 of the upstream one."""
+    v = torch.tensor([0.5, 1.0, 0.0, -1.0, 5.0, 0.5 + 1e-9], dtype=torch.float64, requires_grad=True)
+    out = SpikeFunction.apply(v, 0.5, 0.5, Surrogate.FAST_SIGMOID)
+    assert out.tolist() == [0, 1, 0, 0, 1, 1]  # the forward is the step, whatever the surrogate
+    out.backward(torch.tensor([1.0, 1.0, 1.0, 2.0, 1.0, 1.0], dtype=torch.float64))
+    torch.testing.assert_close(v.grad, torch.tensor([1.0, 0.25, 0.25, 2 / 16, 0.01, 1.0], dtype=torch.float64),
+                               rtol=1e-8, atol=0)
+
+
+@pytest.mark.parametrize("window", [0.5, 0.2])
+def test_fast_sigmoid_has_the_rectangles_peak_and_area(window):
+    """The same peak (1) and area (2 w) as the rectangle of half-width w (the trapezoid rule over
+    |x| < 2000 w misses the tails' 2 w / 2001)."""
+    x = torch.arange(-2_000_000, 2_000_001, dtype=torch.float64) * (window / 1000)  # x = 0 on the grid
+    d = surrogate(x + 0.5, 0.5, window, Surrogate.FAST_SIGMOID)
+    assert d.max().item() == 1.0
+    area = torch.trapezoid(d, x).item()
+    assert abs(area - 2 * window * (1 - 1 / 2001)) < 1e-6
+
+
 def test_spike_function_window_edges_exact():
     v = torch.tensor([0.0, 1.0, 0.5], requires_grad=True)  # |v - 0.5| = 0.5 exactly: outside (strict <)
     SpikeFunction.apply(v, 0.5, 0.5).sum().backward()
@@ -277,6 +299,7 @@ def _fast_spikes(actor, obs):
 CASES = [(p, c, {}) for p, c in itertools.product(SPIKING_PRESETS, ["pop", "pop-det"])]
 CASES += [("lisan", c, {"lateral": "band", "lateral_k": 4}) for c in ["pop", "pop-det"]]
 CASES += [("popsan-li", "pop-det", {"lateral": "band", "lateral_k": 6})]
+CASES += [(p, "pop-det", {"surrogate": "fast-sigmoid"}) for p in ("popsan", "lisan")]
 
 
 @pytest.fixture(params=["native", "python"])
@@ -289,7 +312,7 @@ def implementation(request, monkeypatch):
     return request.param
 
 
-@pytest.mark.parametrize("preset,coding,extra", CASES, ids=[f"{p}-{c}{'-band' if e else ''}" for p, c, e in CASES])
+@pytest.mark.parametrize("preset,coding,extra", CASES, ids=[f"{p}-{c}{''.join('-' + str(v) for v in e.values())}" for p, c, e in CASES])
 def test_fast_equals_reference(preset, coding, extra, implementation):
     actor = _actor(preset, coding, **extra)
     gen = torch.Generator().manual_seed(7)
@@ -335,9 +358,10 @@ def test_fast_reference_float32_actions_agree():
 # --- the native kernel (csrc/spiking_recurrence.cpp) against the Python loops -----------------------------
 
 
+@pytest.mark.parametrize("shape", list(Surrogate))
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("reset,lateral", [("hard", False), ("soft", False), ("hard", True), ("soft", True)])
-def test_native_recurrence_equals_python(reset, lateral, dtype):
+def test_native_recurrence_equals_python(reset, lateral, dtype, shape):
     """Both implementations run the same equations in the same order: the same spikes, voltages and
     gradients, compared element by element (float64: to 1e-12 where BLAS may sum in another order)."""
     native = native_recurrence()
@@ -347,7 +371,7 @@ def test_native_recurrence_equals_python(reset, lateral, dtype):
     T, Bn, N = 5, 37, 50  # B*N not a multiple of the vector width or of the parallel grain
     ff = (torch.randn(T, Bn, N, generator=g) * 0.6 + 0.3).to(dtype)
     lat = (torch.randn(N, N, generator=g) * 0.3).to(dtype) * lateral_mask(N, "full").to(dtype) if lateral else None
-    p = NeuronParams(A, BETA, VTH, WIN, reset)
+    p = NeuronParams(A, BETA, VTH, WIN, reset, shape)
     s_py, v_py = run_dynamics_python(ff, lat, p)
     s_nat, v_nat = native.forward(ff, lat, A, BETA, VTH, reset == "hard")
     assert 0.05 < s_py.mean() < 0.95  # the comparison sees both spikes and silence
@@ -359,7 +383,7 @@ def test_native_recurrence_equals_python(reset, lateral, dtype):
         assert torch.equal(s_nat, s_py) and torch.equal(v_nat, v_py)
     gs = torch.randn(T, Bn, N, generator=g).to(dtype)
     gf_py, gl_py = recurrence_backward_python(gs, s_py, v_py, lat, p)
-    gf_nat, gl_nat = native.backward(gs, s_nat, v_nat, lat, A, BETA, VTH, WIN, reset == "hard")
+    gf_nat, gl_nat = native.backward(gs, s_nat, v_nat, lat, A, BETA, VTH, WIN, reset == "hard", shape.code)
     tol = 1e-12 if dtype == torch.float64 else 1e-5
     torch.testing.assert_close(gf_nat, gf_py, rtol=0, atol=tol)
     assert (gf_py != 0).float().mean() > 0.3
@@ -377,7 +401,7 @@ def test_native_recurrence_refuses_bad_shapes():
         native.forward(torch.zeros(0, 4, 8), None, A, BETA, VTH, True)
     v = torch.zeros(2, 4, 8)
     with pytest.raises(RuntimeError, match="one shape"):
-        native.backward(torch.zeros(2, 4, 7), v, v, None, A, BETA, VTH, WIN, True)
+        native.backward(torch.zeros(2, 4, 7), v, v, None, A, BETA, VTH, WIN, True, 0)
 
 
 def test_half_precision_runs_the_python_loops():

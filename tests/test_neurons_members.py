@@ -107,7 +107,7 @@ def test_members_bit_exact(reset, dtype, K, M, N, T, monkeypatch):
     tol = 1e-12 if dtype == torch.float64 else 1e-5
     torch.testing.assert_close(v_nat, v_py, rtol=0, atol=tol)
     assert (s_nat != s_py).float().mean() < 1e-3
-    gf_nat, gl_nat = native.backward(gs, s_py, v_py, lat, A, BETA, VTH, WIN, reset == "hard")
+    gf_nat, gl_nat = native.backward(gs, s_py, v_py, lat, A, BETA, VTH, WIN, reset == "hard", 0)
     torch.testing.assert_close(gf_nat, py[2], rtol=0, atol=tol)
     torch.testing.assert_close(gl_nat, py[3], rtol=1e-10 if dtype == torch.float64 else 1e-5, atol=tol)
 
@@ -153,7 +153,7 @@ def test_members_bad_shapes_raise(lat, match):
     with pytest.raises(RuntimeError, match=match):
         native.forward(ff, lat, A, BETA, VTH, True)
     with pytest.raises(RuntimeError, match=match):
-        native.backward(v, v, v, lat, A, BETA, VTH, WIN, True)
+        native.backward(v, v, v, lat, A, BETA, VTH, WIN, True, 0)
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])

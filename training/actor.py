@@ -19,7 +19,8 @@ from .normalizer import RunningNorm
 
 
 def neuron_params(cfg: ActorConfig) -> NeuronParams:
-    return NeuronParams(cfg.current_decay, cfg.voltage_decay, cfg.threshold, cfg.surrogate_window, cfg.reset)
+    return NeuronParams(cfg.current_decay, cfg.voltage_decay, cfg.threshold, cfg.surrogate_window, cfg.reset,
+                        cfg.surrogate)
 
 
 class SpikingActor(nn.Module):

@@ -193,7 +193,8 @@ def quantize(actor, fp: FixedPointConfig, norm=None) -> IntegerActor:
             input_shift=input_shift, weight_shift=K, lateral=lat_q, reset_decrement=decrement,
             weight_grad=straight_through(layer.ff.weight, (wq / scale[:, None]).float()),
             bias_grad=layer.ff.bias, lateral_grad=lat_grad,
-            params=NeuronParams(da / DECAY_ONE, db / DECAY_ONE, cfg.threshold, cfg.surrogate_window, cfg.reset)))
+            params=NeuronParams(da / DECAY_ONE, db / DECAY_ONE, cfg.threshold, cfg.surrogate_window, cfg.reset,
+                                cfg.surrogate)))
 
     # decoder
     T = cfg.timesteps

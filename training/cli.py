@@ -8,7 +8,8 @@ import sys
 from typing import Sequence
 
 from lisan_deploy.cli import HelpFormatter, add_version, count, examples, run_main, seed
-from lisan_deploy.config import CODINGS, LATERALS, PRESETS, RESETS, FineTuneMethod, TD3Config, preset_config
+from lisan_deploy.config import (CODINGS, LATERALS, PRESETS, RESETS, SURROGATES, FineTuneMethod, TD3Config,
+                                 preset_config)
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
 from lisan_deploy.training.recipe import RECIPES, Recipe
@@ -38,7 +39,10 @@ ACTOR_FLAGS = {
     "lateral": (str, None, f"lateral connection topology: {', '.join(LATERALS)} (default: the preset's)"),
     "lateral_k": (int, None, "neighbours per neuron for --lateral band (even; default: 8)"),
     "lateral_init_std": (float, None, "std of the lateral weights' normal initialisation (default: 0.05)"),
-    "surrogate_window": (float, None, "half-width of the rectangular surrogate gradient (default: 0.5)"),
+    "surrogate": (str, None, f"shape of the surrogate gradient dO/dV in training: {', '.join(SURROGATES)} "
+                             "(the spikes and the deployed actor are the same under either; default: rectangle)"),
+    "surrogate_window": (float, None, "half-width w of the surrogate gradient: the rectangle [|V - Vth| < w], "
+                                      "the fast sigmoid 1/(1 + |V - Vth|/w)^2 (default: 0.5)"),
     "encoder_threshold": (float, None, "encoder threshold (default: 0.999)"),
     "std_init": (float, None, "initial receptive-field std (default: sqrt(0.15))"),
     "obs_clip": (float, None, "clip of the normalised observation (default: 3)"),
@@ -51,8 +55,9 @@ TD3_HELP = {
     "start_steps": "steps of uniformly random actions before learning starts",
     "update_after": "step from which updates happen (default: where the random actions end; PopSAN's code: 1000)",
     "update_every": "every N steps, N updates in a row (default 1; PopSAN's code: 50)",
+    "actor_lr_warmup": "updates over which the actor's learning rate rises linearly from 0 to --actor-lr (0: none)",
 }
-TD3_TYPES = {"update_after": count(0), "update_every": count(1)}  # the rest: the type of the field's default
+TD3_TYPES = {"update_after": count(0), "update_every": count(1), "actor_lr_warmup": count(0)}  # the rest: the type of the field's default
 
 
 def build_parser() -> argparse.ArgumentParser:

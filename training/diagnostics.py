@@ -7,10 +7,14 @@ on a set of observations (the most recent ones in the replay buffer), without ch
 training state (no `.grad` is written, no random generator advances, no parameter moves):
 
 - per spiking layer l: `l{l}_in_window`, the share of its voltages V(t) inside the surrogate's window
-  |V - Vth| < window (the surrogate mass: the share of neuron-timesteps that pass a gradient), and
+  |V - Vth| < window (the surrogate mass: under the rectangle, the share of neuron-timesteps that pass
+  a gradient), and
   `l{l}_rate`, its mean firing rate;
 - the output layer: `out_never` / `out_always` (shares of neurons silent / firing at every timestep over
-  all the observations), `out_dead_neurons` (their sum: 1.0 is a dead population), the mean and std of
+  all the observations), `out_dead_neurons` (their sum), `out_constant` (the share of neurons whose spike
+  count is the same for every observation: 1.0 is a dead population, whose actor gives one action for
+  every state; a neuron that fires at 4 of 5 timesteps whatever the state is as dead as a silent one),
+  the mean and std of
   its voltages and of its feedforward drive W x(t) + b, and the decoder's mean |w| and |b|;
 - the action: `act_std` (the std over observations, mean over action dimensions: 0 for an actor that
   ignores the state) and `act_at_limit` (the share of action components beyond 0.99 of the limit);
@@ -27,9 +31,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .surrogate import surrogate
-
-DIAGNOSTIC_FIELDS = ("out_never", "out_always", "out_dead_neurons", "out_v_mean", "out_v_std", "out_ff_mean",
+DIAGNOSTIC_FIELDS = ("out_never", "out_always", "out_dead_neurons", "out_constant", "out_v_mean", "out_v_std", "out_ff_mean",
                      "out_ff_std", "dec_w_abs", "dec_b_abs", "act_std", "act_at_limit", "grad_actor", "grad_out",
                      "grad_in", "dqda_norm", "dqda_agreement", "dqda_outward")
 
@@ -55,15 +57,17 @@ def _spike_statistics(actor, raw: torch.Tensor) -> dict[str, float]:
     trace = actor.trace(raw)
     out: dict[str, float] = {}
     for l, (spikes, volts) in enumerate(zip(trace["spikes"], trace["volts"]), start=1):
-        out[f"l{l}_in_window"] = float(surrogate(volts, cfg.threshold, cfg.surrogate_window).mean())
+        out[f"l{l}_in_window"] = float((volts - cfg.threshold).abs().lt(cfg.surrogate_window).double().mean())
         out[f"l{l}_rate"] = float(spikes.mean())
     spikes, volts = trace["spikes"][-1], trace["volts"][-1]
     rate = spikes.mean(dim=(0, 1))
+    counts = spikes.sum(0)  # (n, N)
     below = trace["spikes"][-2] if len(trace["spikes"]) > 1 else trace["encoder"]
     drive = actor.layers[-1].feedforward(below)
     actions = trace["action"]
     out.update(
         out_never=float((rate == 0).double().mean()), out_always=float((rate == 1).double().mean()),
+        out_constant=float((counts == counts[:1]).all(0).double().mean()),
         out_v_mean=float(volts.mean()), out_v_std=float(volts.std()),
         out_ff_mean=float(drive.mean()), out_ff_std=float(drive.std()),
         dec_w_abs=float(actor.decoder.weight.abs().mean()), dec_b_abs=float(actor.decoder.bias.abs().mean()),

@@ -15,7 +15,7 @@ from torch import nn
 
 from .buffer import Batch
 from .ensemble import EnsembleActor, EnsembleCritic
-from .td3 import TD3Config
+from .td3 import TD3Config, set_learning_rate
 
 
 class EnsembleTD3Agent(nn.Module):
@@ -62,6 +62,7 @@ class EnsembleTD3Agent(nn.Module):
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             self.critic.requires_grad_(True)
+            set_learning_rate(self.actor_opt, cfg.actor_lr_at(self.updates))
             self.actor_opt.step()
             with torch.no_grad():
                 for net, target_net in ((self.actor.p, self.actor_target.p), (self.critic, self.critic_target)):

@@ -85,11 +85,17 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--env", required=True, help="environment the actor was trained on (short name or Gymnasium id)")
     ps.add_argument("--act-limit", type=float, default=None, help="action limit (default: the environment's)")
     ps.add_argument("--out", required=True, help="output checkpoint (.pt)")
+    ps.add_argument("--force", action="store_true",
+                    help="overwrite an existing --out (an existing file is never replaced without it)")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if not args.force:  # before the work: the answer does not depend on the inputs
+        from lisan_deploy.atomic import refuse_existing
+
+        refuse_existing(args.out)
     from lisan_deploy.envs import continuous_action_space, make_env, resolve_env_id
 
     from .checkpoint import actor_checkpoint, load_torch_file, save_torch_atomic

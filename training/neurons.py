@@ -11,7 +11,8 @@ spikes x(t) from the layer below *at the same timestep* (as in PopSAN's code), f
     O(t) = [V(t) > Vth]                                                (eq. 5)
 
 with I(0) = V(0) = O(0) = 0 at every inference. The backward pass uses the rectangular surrogate
-dO/dV = [|V - Vth| < window] (eq. 9); gradients also flow through the reset and lateral terms.
+dO/dV = [|V - Vth| < window] (eq. 9) or another `Surrogate` shape; gradients also flow through the
+reset and lateral terms.
 
 Speed: the feedforward input of all T timesteps is one matrix product, (T*B, M) x (M, N), and the
 recurrence over T runs in a hand-written autograd function (forward and backward in closed form), so
@@ -36,6 +37,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from lisan_deploy.config import Surrogate
 from lisan_deploy.fixedpoint.lif import lateral_mask as fixedpoint_lateral_mask
 from lisan_deploy.fixedpoint.reset import Reset
 
@@ -50,9 +52,11 @@ class NeuronParams:
     threshold: float
     window: float
     reset: Reset  # what a spike does to the next voltage (lisan_deploy/fixedpoint/reset.py)
+    surrogate: Surrogate = Surrogate.RECTANGLE  # the backward's dO/dV (lisan_deploy/config.py)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "reset", Reset.parse(self.reset))
+        object.__setattr__(self, "surrogate", Surrogate(self.surrogate))
 
 
 def lateral_mask(n: int, topology: str, k: int = 8) -> torch.Tensor:
@@ -177,7 +181,7 @@ def recurrence_backward(grad_spikes, spikes, volts, lateral, p: NeuronParams):
     native = native_recurrence() if _native_can_run(volts) else None
     if native is not None:
         return native.backward(grad_spikes, spikes, volts, lateral, p.current_decay, p.voltage_decay,
-                               p.threshold, p.window, p.reset.zeroes_voltage)
+                               p.threshold, p.window, p.reset.zeroes_voltage, p.surrogate.code)
     return recurrence_backward_python(grad_spikes, spikes, volts, lateral, p)
 
 
@@ -189,7 +193,7 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
     B, N = volts.shape[1], volts.shape[2]
     members = lateral_members(lateral, B, N)
     lat_w = _lateral_weights(lateral, members, transpose=False) if has_lateral else None
-    surr = surrogate(volts, vth, p.window)  # dO(t)/dV(t), all timesteps at once
+    surr = surrogate(volts, vth, p.window, p.surrogate)  # dO(t)/dV(t), all timesteps at once
     # dV(t+1)/dV(t) and dV(t+1)/dO(t) (without the lateral part), all timesteps at once.
     if p.reset.zeroes_voltage:
         dv_dv = (1.0 - spikes) * beta

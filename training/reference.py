@@ -45,7 +45,7 @@ def reference_policy(actor: SpikingActor, obs_normed: torch.Tensor, record: bool
             lat = layer.effective_lateral()
             if lat is not None:
                 v = v + F.linear(s, lat)
-            s = SpikeFunction.apply(v, vth, win)
+            s = SpikeFunction.apply(v, vth, win, cfg.surrogate)
             states[i] = [c, v, s]
             trace[i].append(s)
             x = s

@@ -1,8 +1,11 @@
-"""The spike non-linearity with its rectangular surrogate gradient (LISAN eq. 9)."""
+"""The spike non-linearity and its surrogate gradients (lisan_deploy.config.Surrogate: the rectangle
+of LISAN eq. 9, or the fast sigmoid)."""
 
 from __future__ import annotations
 
 import torch
+
+from lisan_deploy.config import Surrogate
 
 
 def spike(v: torch.Tensor, threshold: float) -> torch.Tensor:
@@ -11,24 +14,30 @@ def spike(v: torch.Tensor, threshold: float) -> torch.Tensor:
     return torch.gt(v, threshold, out=torch.empty_like(v))
 
 
-def surrogate(v: torch.Tensor, threshold: float, window: float) -> torch.Tensor:
-    """dO/dv ~ 1 where |v - threshold| < window, else 0 (a rectangle of height 1, as in PopSAN's code)."""
-    return torch.lt((v - threshold).abs_(), window, out=torch.empty_like(v))
+def surrogate(v: torch.Tensor, threshold: float, window: float,
+              shape: Surrogate = Surrogate.RECTANGLE) -> torch.Tensor:
+    """dO/dv of `shape` (Surrogate's docstring): the rectangle [|v - threshold| < window], of height 1
+    as in PopSAN's code, or the fast sigmoid 1 / (1 + |v - threshold| / window)^2."""
+    if shape is Surrogate.RECTANGLE:
+        return torch.lt((v - threshold).abs_(), window, out=torch.empty_like(v))
+    u = (v - threshold).abs_().div_(window).add_(1.0)  # the native kernel's operations, in its order
+    return u.mul_(u).reciprocal_()
 
 
 class SpikeFunction(torch.autograd.Function):
-    """Forward: O = [v > Vth]. Backward: dL/dv = dL/dO * [|v - Vth| < window]."""
+    """Forward: O = [v > Vth]. Backward: dL/dv = dL/dO * surrogate(v) (the rectangle unless `shape` says)."""
 
     @staticmethod
-    def forward(ctx, v: torch.Tensor, threshold: float, window: float) -> torch.Tensor:
+    def forward(ctx, v: torch.Tensor, threshold: float, window: float,
+                shape: Surrogate = Surrogate.RECTANGLE) -> torch.Tensor:
         ctx.save_for_backward(v)
-        ctx.threshold, ctx.window = threshold, window
+        ctx.threshold, ctx.window, ctx.shape = threshold, window, shape
         return spike(v, threshold)
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
         (v,) = ctx.saved_tensors
-        return grad_out * surrogate(v, ctx.threshold, ctx.window), None, None
+        return grad_out * surrogate(v, ctx.threshold, ctx.window, ctx.shape), None, None, None
 
 
 class ThresholdST(torch.autograd.Function):

@@ -20,6 +20,11 @@ from .buffer import Batch
 from .critic import TwinCritic
 
 
+def set_learning_rate(opt: torch.optim.Optimizer, lr: float) -> None:
+    for group in opt.param_groups:
+        group["lr"] = lr
+
+
 class TD3Agent(nn.Module):
     """Actor, twin critics, their target copies and optimisers.
 
@@ -96,6 +101,7 @@ class TD3Agent(nn.Module):
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             self.critic.requires_grad_(True)
+            set_learning_rate(self.actor_opt, cfg.actor_lr_at(self.updates))
             self.actor_opt.step()
             with torch.no_grad():
                 for net, target_net in ((self.actor, self.actor_target), (self.critic, self.critic_target)):

@@ -34,12 +34,22 @@ namespace {
 constexpr int64_t kBlock = 256;   // neurons carried through time together (fits L1 with its state)
 constexpr int64_t kGrain = 8192;  // elements per parallel chunk: below it one thread is faster
 
-// The spike O = [V > Vth] and the surrogate [|V - Vth| < window] as 0/1 values. Written as selects:
-// gcc vectorises a select, but not a bool-to-float conversion inside these loops.
+// The spike O = [V > Vth] as a 0/1 value, written as a select: gcc vectorises a select, but not a
+// bool-to-float conversion inside these loops.
 template <typename S>
 inline S step(S v, S vth) { return v > vth ? S(1) : S(0); }
-template <typename S>
-inline S rect(S v, S vth, S win) { return std::abs(v - vth) < win ? S(1) : S(0); }
+// The surrogate dO/dV of lisan_deploy.config.Surrogate (values in the order of its `code`), in the
+// operations and order of training/surrogate.py: SHAPE 0, the rectangle [|V - Vth| < window] (a select);
+// SHAPE 1, the fast sigmoid 1 / (1 + |V - Vth| / window)^2.
+template <typename S, int SHAPE>
+inline S surrogate(S v, S vth, S win) {
+  if constexpr (SHAPE == 0) {
+    return std::abs(v - vth) < win ? S(1) : S(0);
+  } else {
+    const S u = S(1) + std::abs(v - vth) / win;
+    return S(1) / (u * u);
+  }
+}
 
 // Forward, no lateral term: neurons [lo, hi) of n = B*N through all T timesteps. The time loop writes
 // only V; O = [V > Vth] follows in a second sweep (one output stream per loop is markedly faster here
@@ -91,7 +101,7 @@ void forward_step(const S* __restrict f, S* __restrict c, const S* __restrict v_
 
 // Backward, one timestep t < T-1 (dv_next = dL/dV(t+1), gf_next = dL/dI(t+1), lat_back =
 // (dL/dV(t+1)) W_N), elements [lo, hi). Writes dL/dV(t) to dv and dL/dI(t) to gf.
-template <typename S, bool HARD>
+template <typename S, bool HARD, int SHAPE>
 void backward_step(const S* __restrict g, const S* __restrict v, const S* __restrict s,
                    const S* __restrict dv_next, const S* __restrict gf_next, const S* __restrict lat_back,
                    S* __restrict dv, S* __restrict gf, int64_t lo, int64_t hi, S a, S beta, S vth, S win) {
@@ -99,7 +109,7 @@ void backward_step(const S* __restrict g, const S* __restrict v, const S* __rest
     // O(t) enters V(t+1) through the reset and the lateral term; V(t) through the decay.
     const S dn = dv_next[i], vi = v[i];
     const S ds = (HARD ? g[i] + dn * (vi * -beta) : g[i] + dn * (-beta * vth)) + lat_back[i];
-    const S surr = rect(vi, vth, win);             // dO/dV, the rectangle
+    const S surr = surrogate<S, SHAPE>(vi, vth, win);  // dO/dV
     const S d = HARD ? ds * surr + dn * ((S(1) - s[i]) * beta) : ds * surr + dn * beta;
     dv[i] = d;
     gf[i] = d + gf_next[i] * a;                                      // dL/dI(t) = dL/dV(t) + a dL/dI(t+1)
@@ -108,7 +118,7 @@ void backward_step(const S* __restrict g, const S* __restrict v, const S* __rest
 
 // Backward, no lateral term: neurons [lo, hi) through all T timesteps, newest first. O(t) is
 // recomputed as [V(t) > Vth] rather than read: one input stream fewer.
-template <typename S, bool HARD>
+template <typename S, bool HARD, int SHAPE>
 void backward_independent(const S* __restrict gs, const S* __restrict volts,
                           S* __restrict grad_ff, int64_t T, int64_t n, int64_t lo, int64_t hi, S a, S beta,
                           S vth, S win) {
@@ -121,7 +131,7 @@ void backward_independent(const S* __restrict gs, const S* __restrict volts,
       const S* __restrict v = volts + o;
       S* __restrict gf = grad_ff + o;
       for (int64_t i = 0; i < w; ++i) {
-        const S d = g[i] * rect(v[i], vth, win);
+        const S d = g[i] * surrogate<S, SHAPE>(v[i], vth, win);
         dv[i] = d, gfb[i] = d, gf[i] = d;
       }
     }
@@ -132,7 +142,7 @@ void backward_independent(const S* __restrict gs, const S* __restrict volts,
       for (int64_t i = 0; i < w; ++i) {
         const S dn = dv[i], vi = v[i];
         const S ds = HARD ? g[i] + dn * (vi * -beta) : g[i] + dn * (-beta * vth);
-        const S surr = rect(vi, vth, win);
+        const S surr = surrogate<S, SHAPE>(vi, vth, win);
         const S d = HARD ? ds * surr + dn * ((S(1) - step(vi, vth)) * beta) : ds * surr + dn * beta;
         const S gi = d + gfb[i] * a;
         dv[i] = d, gfb[i] = gi, gf[i] = gi;
@@ -230,7 +240,8 @@ std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional
 // dL/dO (T, B, N) -> {dL/d feedforward (T, B, N), dL/dW_N (N, N), (K, N, N) with members, or undefined}.
 std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor spikes, at::Tensor volts,
                                             c10::optional<at::Tensor> lateral, double a, double beta,
-                                            double vth, double window, bool hard) {
+                                            double vth, double window, bool hard, int64_t shape) {
+  TORCH_CHECK(shape == 0 || shape == 1, "surrogate shape must be 0 (rectangle) or 1 (fast sigmoid)");
   TORCH_CHECK(volts.dim() == 3 && volts.size(0) >= 1 && volts.device().is_cpu(),
               "volts must be a CPU (T >= 1, B, N) tensor");
   TORCH_CHECK(grad_spikes.sizes() == volts.sizes() && spikes.sizes() == volts.sizes(),
@@ -253,8 +264,9 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
     S* GF = grad_ff.data_ptr<S>();
     if (!has_lat) {
       at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
-        (hard ? backward_independent<S, true> : backward_independent<S, false>)(G, V, GF, T, n, lo, hi, sa, sb,
-                                                                                sv, sw);
+        const auto f = hard ? (shape ? backward_independent<S, true, 1> : backward_independent<S, true, 0>)
+                            : (shape ? backward_independent<S, false, 1> : backward_independent<S, false, 0>);
+        f(G, V, GF, T, n, lo, hi, sa, sb, sv, sw);
       });
       return;
     }
@@ -264,15 +276,17 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
     S* DV = grad_v.data_ptr<S>();
     const S* LB = lat_back.data_ptr<S>();
     for (int64_t i = 0; i < n; ++i) {  // t = T-1: O(T-1) feeds nothing later
-      DV[(T - 1) * n + i] = G[(T - 1) * n + i] * rect(V[(T - 1) * n + i], sv, sw);
+      DV[(T - 1) * n + i] = G[(T - 1) * n + i] * (shape ? surrogate<S, 1>(V[(T - 1) * n + i], sv, sw)
+                                                               : surrogate<S, 0>(V[(T - 1) * n + i], sv, sw));
       GF[(T - 1) * n + i] = DV[(T - 1) * n + i];
     }
     for (int64_t t = T - 2; t >= 0; --t) {
       lateral_product(lat_back, grad_v[t + 1], lat_w);  // dL/dO(t) through W_N O(t)
       at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
-        (hard ? backward_step<S, true> : backward_step<S, false>)(G + t * n, V + t * n, O + t * n, DV + (t + 1) * n,
-                                                                  GF + (t + 1) * n, LB, DV + t * n, GF + t * n, lo,
-                                                                  hi, sa, sb, sv, sw);
+        const auto f = hard ? (shape ? backward_step<S, true, 1> : backward_step<S, true, 0>)
+                            : (shape ? backward_step<S, false, 1> : backward_step<S, false, 0>);
+        f(G + t * n, V + t * n, O + t * n, DV + (t + 1) * n, GF + (t + 1) * n, LB, DV + t * n, GF + t * n, lo, hi,
+          sa, sb, sv, sw);
       });
     }
     // dL/dW_N = sum_t dL/dV(t+1)^T O(t), one product over all timesteps per member (its rows of all

@@ -1,0 +1,107 @@
+"""The dead output population: training/diagnostics.py's measurements against hand-built actors and
+critics, and the actor learning-rate warm-up against its definition."""
+
+import numpy as np
+import pytest
+import torch
+
+from lisan_deploy.config import TD3Config, preset_config
+from lisan_deploy.training.actor import build_actor
+from lisan_deploy.training.diagnostics import actor_diagnostics
+
+
+class LinearCritic(torch.nn.Module):
+    """Q(s, a) = a . w: the same action gradient w for every state."""
+
+    def __init__(self, w):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.tensor(w))
+
+    def forward(self, obs, act, only_first=False):
+        return (act @ self.w).unsqueeze(0)
+
+
+def small_actor(**overrides):
+    torch.manual_seed(0)
+    cfg = preset_config("lisan", hidden=(16, 12), obs_dim=3, act_dim=2, act_limit=1.0, **overrides)
+    return build_actor(cfg)
+
+
+def observations(n=64):
+    return np.random.default_rng(0).normal(size=(n, 3)).astype(np.float32)
+
+
+@pytest.mark.parametrize("bias,never,always", [(10.0, 0.0, 1.0), (-10.0, 1.0, 0.0)])
+def test_a_saturated_or_silent_output_layer_is_dead(bias, never, always):
+    """Output weights 0 and a bias of +-10: V(t) = I(t) >= 10 (fires at every step) or <= -10 (never):
+    every output neuron's count is the same for every state, no voltage is in the window, the action is
+    one action, and the rectangle passes no gradient to the output weights."""
+    actor = small_actor()
+    with torch.no_grad():
+        actor.layers[-1].ff.weight.zero_()
+        actor.layers[-1].ff.bias.fill_(bias)
+    d = actor_diagnostics(actor, LinearCritic([1.0, -1.0]), observations())
+    assert (d["out_never"], d["out_always"], d["out_constant"], d["out_dead_neurons"]) == (never, always, 1.0, 1.0)
+    assert d["l3_in_window"] == 0.0 and d["l3_rate"] == always
+    assert d["act_std"] == 0.0 and d["grad_out"] == 0.0
+    assert d["dec_w_abs"] == pytest.approx(actor.decoder.weight.abs().mean().item())
+
+
+def test_the_fast_sigmoid_passes_a_gradient_to_a_dead_output_layer():
+    actor = small_actor(surrogate="fast-sigmoid")
+    with torch.no_grad():
+        actor.layers[-1].ff.weight.zero_()
+        actor.layers[-1].ff.bias.fill_(10.0)
+    d = actor_diagnostics(actor, LinearCritic([1.0, -1.0]), observations())
+    assert d["out_constant"] == 1.0 and d["grad_out"] > 0
+
+
+def test_the_critic_action_gradient_statistics_by_hand():
+    """dQ/da = (2, -1) for every state: norm sqrt(5), agreement 1 in both dimensions; outward where the
+    action's sign is that of the push: a_0 > 0 or a_1 < 0."""
+    actor = small_actor()
+    obs = observations()
+    d = actor_diagnostics(actor, LinearCritic([2.0, -1.0]), obs)
+    with torch.no_grad():
+        a = actor(torch.as_tensor(obs)).numpy()
+    assert d["dqda_norm"] == pytest.approx(5 ** 0.5, rel=1e-6)
+    assert d["dqda_agreement"] == pytest.approx(1.0)
+    assert d["dqda_outward"] == pytest.approx(np.mean([(a[:, 0] > 0).mean(), (a[:, 1] < 0).mean()]))
+    assert d["act_std"] == pytest.approx(a.std(0, ddof=1).mean(), rel=1e-5)
+
+
+def test_diagnostics_change_nothing_of_the_training_state():
+    actor = small_actor(coding="pop-poisson")  # a Poisson encoder draws from torch's generator
+    before = {k: v.clone() for k, v in actor.state_dict().items()}
+    rng = torch.get_rng_state()
+    actor_diagnostics(actor, LinearCritic([1.0, 1.0]), observations())
+    assert torch.equal(torch.get_rng_state(), rng)
+    assert all(torch.equal(before[k], v) for k, v in actor.state_dict().items())
+    assert all(p.grad is None for p in actor.parameters())
+
+
+def test_actor_learning_rate_warmup_by_hand():
+    cfg = TD3Config(actor_lr=1e-3, actor_lr_warmup=100)
+    assert [cfg.actor_lr_at(u) for u in (1, 50, 100, 1000)] == [1e-5, 5e-4, 1e-3, 1e-3]
+    assert TD3Config(actor_lr=1e-3).actor_lr_at(1) == 1e-3
+    with pytest.raises(Exception, match="actor_lr_warmup must not be negative"):
+        TD3Config(actor_lr_warmup=-1)
+
+
+def test_the_first_actor_step_is_the_warmed_up_learning_rate():
+    """Adam's first step moves every parameter with a gradient by lr (m/sqrt(v) = g/|g| after bias
+    correction): with policy_delay 2 the first actor step comes at update 2, with lr 1e-3 * 2 / 100."""
+    from lisan_deploy.training.buffer import Batch
+    from lisan_deploy.training.td3 import TD3Agent
+
+    actor = small_actor(coding="pop")
+    agent = TD3Agent(actor, TD3Config(actor_lr=1e-3, actor_lr_warmup=100, batch_size=8, buffer_size=8))
+    g = torch.Generator().manual_seed(1)
+    batch = Batch(torch.randn(8, 3, generator=g), torch.rand(8, 2, generator=g) * 2 - 1, torch.randn(8, generator=g),
+                  torch.randn(8, 3, generator=g), torch.zeros(8))
+    w = actor.decoder.bias.detach().clone()
+    agent.update(batch)
+    agent.update(batch)
+    step = (actor.decoder.bias.detach() - w).abs()
+    torch.testing.assert_close(step, torch.full_like(step, 2e-5), rtol=1e-3, atol=0)
+    assert agent.actor_opt.param_groups[0]["lr"] == pytest.approx(2e-5)
