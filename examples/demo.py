@@ -78,7 +78,7 @@ def main() -> int:
 
     stage("lisan-export --int8")
     check(export_main([str(ckpt), "--int8", "--out-dir", str(out), "--name", "actor", "--calibration-episodes", "1",
-                       "--max-steps", str(args.max_steps)]), "lisan-export")
+                       "--max-steps", str(args.max_steps), "--force"]), "lisan-export")
     netlist = out / "actor.int8.netlist.json"
     log_path = out / "run.mcap"
 

@@ -43,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=examples("lisan-export runs/lisan-hopper/best.pt --int8        # netlist + integer ONNX, 8-bit weights",
                         "lisan-export runs/lisan-hopper/best.pt --bits 4 --out-dir out",
                         "lisan-export runs/lisan-hopper/best.pt               # float ONNX of the float actor",
-                        "lisan-export examples/hopper-dan/actor.pt            # a DAN (MLP) actor: float ONNX only"),
+                        "lisan-export examples/hopper-dan/actor.pt            # a DAN (MLP) actor: float ONNX only",
+                        "lisan-export runs/lisan-hopper/best.pt --int8 --force   # replace an earlier export"),
         formatter_class=HelpFormatter)
     add_version(p)
     p.add_argument("checkpoint", help="actor checkpoint written by lisan-train or lisan-import (.pt)")
@@ -67,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration-obs", default=None, help="a .npy file of observations (N, obs_dim) to calibrate on")
     p.add_argument("--seed", type=seed, default=0, help="seed of the first calibration episode")
     p.add_argument("--max-steps", type=count(1), default=1000, help="step cap of a calibration episode")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite existing outputs (an existing file is never replaced without it)")
     p.add_argument("--quiet", action="store_true", help="print only the output paths")
     return p
 
@@ -117,23 +120,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     stem = ckpt_path.stem if args.name is None else args.name
     if not stem or stem in (".", "..") or "/" in stem or os.sep in stem:
         raise LisanError(f"--name {stem!r}: give a plain file name, without folders (the folder is --out-dir)")
+    if args.nir and fixed is not None:
+        raise LisanError(f"{ckpt_path} is a fixed-point checkpoint (an integer actor): NIR carries float actors; "
+                         "export its float source with --nir")
+    nir_path, float_path = out_dir / f"{stem}.nir", out_dir / f"{stem}.float.onnx"
+    outputs = [nir_path] if args.nir else []
+    if bits is None:
+        outputs.append(float_path)
+    else:
+        tag = f"int{bits}"
+        # a name with other characters than these stays out of the #include
+        header = f"{stem}.{tag}.h" if re.fullmatch(r"[A-Za-z0-9._-]+", stem) else f"lisan_actor.{tag}.h"
+        net_path, onnx_path = out_dir / f"{stem}.{tag}.netlist.json", out_dir / f"{stem}.{tag}.onnx"
+        c_paths = (out_dir / f"{stem}.{tag}.c", out_dir / header)
+        outputs += [net_path, *([] if args.no_onnx else [onnx_path]), *(c_paths if args.c_code else ())]
+    if not args.force:  # before the work: an existing output (a hand-edited netlist) is kept
+        from lisan_deploy.atomic import refuse_existing
+
+        for path in outputs:
+            refuse_existing(path)
     written = []
 
     if args.nir:
         from .nir_export import write_nir
 
-        if fixed is not None:
-            raise LisanError(f"{ckpt_path} is a fixed-point checkpoint (an integer actor): NIR carries float actors; "
-                             "export its float source with --nir")
-        nir_path = out_dir / f"{stem}.nir"
         write_nir(actor, nir_path)
         written.append(nir_path)
     if bits is None:
         from .onnx_float import build_float_onnx
 
-        path = out_dir / f"{stem}.float.onnx"
-        write_bytes_atomic(path, build_float_onnx(spec).SerializeToString())
-        for p in (*written, path):
+        write_bytes_atomic(float_path, build_float_onnx(spec).SerializeToString())
+        for p in (*written, float_path):
             print(p)
         return 0
 
@@ -169,25 +186,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     stats["fidelity_on_calibration"] = open_loop_fidelity(reference, engine, obs)
     netlist = netlist.with_meta(stats=stats)
 
-    tag = f"int{bits}"
-    net_path = out_dir / f"{stem}.{tag}.netlist.json"
     doc = save_netlist(netlist, net_path)
     written.append(net_path)
     if not args.no_onnx:
         from .onnx_int import build_integer_onnx
 
-        onnx_path = out_dir / f"{stem}.{tag}.onnx"
         write_bytes_atomic(onnx_path, build_integer_onnx(netlist).SerializeToString())
         written.append(onnx_path)
     if args.c_code:
         from lisan_deploy.atomic import write_text_atomic
         from lisan_deploy.runtime.c_codegen import generate_c
 
-        header = f"{stem}.{tag}.h"
-        if not re.fullmatch(r"[A-Za-z0-9._-]+", stem):
-            header = f"lisan_actor.{tag}.h"  # a name with other characters stays out of the #include
         code = generate_c(netlist, doc["content_hash"], header)
-        for path, text in ((out_dir / f"{stem}.{tag}.c", code.source), (out_dir / header, code.header)):
+        for path, text in zip(c_paths, (code.source, code.header)):
             write_text_atomic(path, text)
             written.append(path)
     if not args.quiet:

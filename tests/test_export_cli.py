@@ -44,9 +44,17 @@ def runs(tmp_path_factory):
     save_torch_atomic(actor_checkpoint(small_actor("dan"), "Hopper-v5", step=1, seed=0), d / "dan.pt")
     (d / "corrupt.pt").write_bytes(np.random.default_rng(0).bytes(4096))
     torch.save(small_actor().state_dict(), d / "plain.pt")
+    for folder, name in (("tmpx", "hopper.int8.netlist.json"), ("tmpfx", "hopper.float.onnx"),
+                         ("tmpforce", "hopper.int8.netlist.json")):
+        (d / folder).mkdir()
+        (d / folder / name).write_text("edited by hand")
     cases = {
         "int8": ("--int8", "--calibration-episodes", 1, "--max-steps", 50, "--out-dir", "tmp", ckpt),
         "float": ("--out-dir", "tmpf", ckpt),
+        "exists int8": ("--int8", "--calibration-episodes", 1, "--max-steps", 50, "--out-dir", "tmpx", ckpt),
+        "exists float": ("--out-dir", "tmpfx", ckpt),
+        "exists forced": ("--int8", "--force", "--calibration-episodes", 1, "--max-steps", 50, "--out-dir", "tmpforce",
+                          ckpt),
         "missing file": ("--int8", d / "nope.pt"),
         "corrupt checkpoint": ("--int8", d / "corrupt.pt"),
         "plain state dict": ("--int8", d / "plain.pt"),
@@ -117,6 +125,22 @@ def test_float_export(runs):
     with torch.no_grad():
         want = small_actor()(torch.as_tensor(obs)).numpy()
     np.testing.assert_allclose(action, want, atol=1e-4, rtol=0)
+
+
+def test_an_existing_output_is_replaced_only_with_force(runs):
+    """As lisan-run, lisan-netlist rehash and lisan-report: refused before the work, naming the file and the flag."""
+    d, results = runs
+    for case, folder, name in (("exists int8", "tmpx", "hopper.int8.netlist.json"),
+                               ("exists float", "tmpfx", "hopper.float.onnx")):
+        proc = results[case]
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        assert proc.stderr.strip().splitlines() == [
+            f"lisan-export: error: {Path(folder) / name} exists: give --force to overwrite it, or another path"]
+        assert os.listdir(d / folder) == [name] and (d / folder / name).read_text() == "edited by hand"
+    proc = results["exists forced"]
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(os.listdir(d / "tmpforce")) == ["hopper.int8.netlist.json", "hopper.int8.onnx"]
+    assert load_netlist(d / "tmpforce" / "hopper.int8.netlist.json").weight_bits == 8
 
 
 def test_a_dan_actor_exports_to_float_onnx_that_acts_as_the_torch_actor(runs):

@@ -98,3 +98,21 @@ def test_cli_on_the_real_popsan_actor(tmp_path):
     lines = [l for l in r.stderr.splitlines() if l.strip() and "WARNING" not in l]
     assert r.returncode == 2 and len(lines) == 1 and "refusing to unpickle" in lines[0]
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_cli_refuses_to_overwrite_out_unless_forced(tmp_path):
+    """As lisan-run, lisan-netlist rehash and lisan-report: an existing file is replaced only with --force."""
+    from _lisan_run_common import assert_one_line_error, run
+
+    torch.save(fake_popsan_state(obs=3, act=1), tmp_path / "sd.pt")
+    (tmp_path / "obs.json").write_text(json.dumps({"mean": [0.0] * 3, "var": [1.0] * 3}))
+    out = tmp_path / "popsan.pt"
+    out.write_text("a file of the user's")
+    args = ("popsan", tmp_path / "sd.pt", "--stats", tmp_path / "obs.json", "--env", "Pendulum-v1", "--out", out)
+    res = run("lisan-import", *args, cwd=tmp_path, timeout=120)
+    assert_one_line_error(res, "lisan-import", f"{out} exists: give --force to overwrite it")
+    assert res.returncode == 2 and out.read_text() == "a file of the user's"
+    res = run("lisan-import", *args, "--force", cwd=tmp_path, timeout=120)
+    assert res.returncode == 0, res.stderr
+    actor, ckpt = load_actor(out)
+    assert ckpt["env_id"] == "Pendulum-v1" and actor.config.preset == "popsan-ref"
