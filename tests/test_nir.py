@@ -157,5 +157,6 @@ def test_a_known_inexact_client_is_reported_as_such(hopper_obs):
 def test_nir_of_a_dan_checkpoint_is_one_line(tmp_path):
     res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(ROOT / "examples/hopper-dan/actor.pt"),
                           "--nir", "--out-dir", str(tmp_path)], capture_output=True, text=True)
-    assert_one_line_error(res, "lisan-export", "not a spiking actor")
+    assert_one_line_error(res, "lisan-export", "is a DAN actor", "NIR here carries spiking layers",
+                          "without --nir writes its float ONNX model")
     assert not list(tmp_path.iterdir())
