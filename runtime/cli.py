@@ -38,7 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "from the netlist, compiled by the system C compiler (cached by content hash), run by ctypes")
     p.add_argument("--onnx", default=None, help="integer ONNX model for --backend onnx (default: beside the netlist)")
     p.add_argument("--log", default=None, help="MCAP log path (default: <out-dir>/run-s<seed>-<backend>.mcap)")
-    p.add_argument("--out-dir", default=None, help="output folder for the default log (default: runs/<netlist stem>)")
+    p.add_argument("--out-dir", default=None,
+                   help="output folder for the default log (default: a folder beside the netlist, named after it: "
+                        "runs/A/best.int8.netlist.json logs to runs/A/best.int8/)")
     p.add_argument("--no-log", action="store_true", help="do not write an MCAP log")
     p.add_argument("--force", action="store_true", help="overwrite an existing log (never done without it)")
     p.add_argument("--energy-model", "--model", dest="energy_model", default="horowitz45-int",
@@ -67,6 +69,16 @@ def check_netlist_path(path: Path) -> None:
         what = "an ONNX model" if path.suffix.lower() == ".onnx" else "a binary file"
         raise LisanError(f"{path} is {what}, not a netlist: give the netlist, and for the integer ONNX model "
                          f"--backend onnx [--onnx {path}]")
+
+
+def default_log_dir(netlist: Path) -> Path:
+    """The folder of the default log: beside the netlist, named after it (runs/A/best.int8.netlist.json ->
+    runs/A/best.int8/), so that two netlists of one name in different folders never share a default log."""
+    name = netlist.name
+    base = name.removesuffix(".netlist.json") if name.endswith(".netlist.json") else Path(name).stem
+    if not base or base == name:  # no suffix to drop: the folder cannot take the file's own name
+        base = f"{name}.logs"
+    return netlist.parent / base
 
 
 def check_env_version(env_id: str, netlist_env: str, name: str) -> None:
@@ -142,7 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     check_netlist_path(path)
     log_path = None
     if not args.no_log:
-        out_dir = Path(args.out_dir) if args.out_dir else Path("runs") / path.name.replace(".netlist.json", "")
+        out_dir = Path(args.out_dir) if args.out_dir else default_log_dir(path)
         log_path = Path(args.log) if args.log else out_dir / f"run-s{args.seed}-{args.backend}.mcap"
         if not args.force:  # before the work; RunLogger's exclusive creation is what guarantees it
             refuse_existing(log_path)
