@@ -92,13 +92,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .netlist_export import build_netlist, file_sha256
 
     ckpt_path = Path(args.checkpoint)
-    if ckpt_path.is_file():  # a JSON document (a netlist?) is not "a checkpoint that holds Python objects"
-        with open(ckpt_path, "rb") as f:
-            head = f.read(4096)
-        if head.lstrip()[:1] == b"{":
-            what = "a lisan netlist" if b"lisan-netlist" in head else "a JSON document"
-            raise LisanError(f"{ckpt_path} is {what}, not an actor checkpoint (.pt): lisan-export takes the "
-                             "checkpoint (a netlist runs with lisan-run)")
     actor, ckpt = load_actor(ckpt_path)
     dan = actor.config.architecture == "dan"
     if dan and bits is not None:

@@ -192,6 +192,8 @@ def parse_seeds(value) -> list[int]:
             lo, dash, hi = part.partition("-")
             if not lo.isdigit() or (dash and not hi.isdigit()):
                 raise LisanError(f"seeds {value!r}: write a range 0-9 or a list 0,3,5")
+            if dash and int(hi) < int(lo):
+                raise LisanError(f"seeds {value!r}: the range {part} runs backwards (write {hi}-{lo})")
             seeds += list(range(int(lo), int(hi) + 1)) if dash else [int(lo)]
     elif isinstance(value, list) and all(isinstance(s, int) and not isinstance(s, bool) for s in value):
         seeds = list(value)

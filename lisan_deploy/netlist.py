@@ -283,11 +283,27 @@ def save_netlist(netlist: Netlist, path: str | Path) -> dict:
     return doc
 
 
+def not_a_netlist(path: Path, head: bytes) -> str | None:
+    """What a file given as a netlist is instead, in one line; None where it may be one (text)."""
+    from .filekind import describe, file_kind
+
+    kind = file_kind(path, head)
+    if kind in ("netlist", "json", "text"):
+        return None
+    if kind in ("torch", "pickle"):
+        return (f"{path} is {describe(kind)}, not a netlist: lisan-export {path} --int8 writes the netlist of a "
+                "spiking actor's checkpoint")
+    if kind in ("binary", "empty"):
+        return f"{path}: not a JSON document ({describe(kind)}; a netlist is the JSON file that lisan-export --int8 writes)"
+    return f"{path} is {describe(kind)}, not a netlist (the JSON file that lisan-export --int8 writes)"
+
+
 def _parse(path: Path, raw: bytes) -> dict:
     try:
         return json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise LisanError(f"{path}: not a JSON document ({exc})") from None
+        problem = not_a_netlist(path, raw[:4096])
+        raise LisanError(problem or f"{path}: not a JSON document ({exc})") from None
 
 
 def load_netlist_document(path: str | Path) -> dict:

@@ -58,17 +58,16 @@ def check_netlist_path(path: Path) -> None:
                          "(<name>.int8.netlist.json)")
     if not path.is_file():
         return  # read_netlist: "netlist not found"
-    with open(path, "rb") as f:
-        head = f.read(4096)
-    try:
-        head.decode("utf-8")
-        text = True
-    except UnicodeDecodeError as exc:
-        text = exc.start >= len(head) - 3  # a character cut at the end of the sample is still text
-    if path.suffix.lower() == ".onnx" or not text:
-        what = "an ONNX model" if path.suffix.lower() == ".onnx" else "a binary file"
-        raise LisanError(f"{path} is {what}, not a netlist: give the netlist, and for the integer ONNX model "
+    from lisan_deploy.filekind import file_kind, read_head
+    from lisan_deploy.netlist import not_a_netlist
+
+    head = read_head(path)
+    if file_kind(path, head) == "onnx":
+        raise LisanError(f"{path} is an ONNX model, not a netlist: give the netlist, and for the integer ONNX model "
                          f"--backend onnx [--onnx {path}]")
+    problem = not_a_netlist(path, head)
+    if problem:
+        raise LisanError(problem)
 
 
 def default_log_dir(netlist: Path) -> Path:

@@ -1,5 +1,6 @@
-"""Errors that say what was actually given (issue 12, rough edge 12): a netlist to lisan-export, a folder or an
-ONNX model as lisan-run's netlist, a missing energy-model file, and a closed pipe (`lisan-inspect | head`)."""
+"""Errors that say what was actually given: a netlist or random bytes as a checkpoint, a folder, an ONNX model
+or a checkpoint as a netlist, a reversed seed range, a missing sweep folder, a missing energy-model file, and a
+closed pipe (`lisan-inspect | head`)."""
 
 import fcntl
 import os
@@ -17,7 +18,16 @@ def results(tmp_path_factory):
     ex = runs.ex
     d = tmp_path_factory.mktemp("misleading")
     (d / "a-folder").mkdir()
+    (d / "random.pt").write_bytes(bytes(range(128, 256)) * 32)  # no magic number, not text
     cases = {
+        "export random bytes": ("lisan-export", d / "random.pt", "--int8", "--out-dir", d / "out"),
+        "verify against netlist": ("lisan-verify", runs.numpy, "--against", ex.netlist),
+        "run checkpoint": ("lisan-run", ex.ckpt, "--no-log"),
+        "energy onnx": ("lisan-energy", ex.onnx),
+        "netlist check onnx": ("lisan-netlist", "check", ex.onnx),
+        "train seeds reversed": ("lisan-train", "--env", "Pendulum-v1", "--seeds", "1-0", "--out", d / "t"),
+        "sweep seeds reversed": ("lisan-sweep", d / "sw", "--env", "Pendulum-v1", "--preset", "dan", "--seeds", "3-1"),
+        "report missing": ("lisan-report", d / "no-sweep-here"),
         "export netlist": ("lisan-export", ex.netlist, "--int8", "--out-dir", d / "out"),
         "run folder": ("lisan-run", d / "a-folder", "--no-log"),
         "run onnx": ("lisan-run", ex.onnx, "--no-log"),
@@ -29,6 +39,16 @@ def results(tmp_path_factory):
 
 
 EXPECTED = {
+    "export random bytes": ("lisan-export", "random.pt: not a readable checkpoint (a binary file, not the zip archive "
+                                            "or pickle that torch.save writes)"),
+    "verify against netlist": ("lisan-verify", "is a lisan netlist, not an actor checkpoint (.pt)"),
+    "run checkpoint": ("lisan-run", "hopper.pt is a torch file (an actor checkpoint?), not a netlist",
+                       "--int8 writes the netlist"),
+    "energy onnx": ("lisan-energy", "hopper.int8.onnx is an ONNX model, not a netlist"),
+    "netlist check onnx": ("lisan-netlist", "hopper.int8.onnx is an ONNX model, not a netlist"),
+    "train seeds reversed": ("lisan-train", "seeds '1-0': the range 1-0 runs backwards (write 0-1)"),
+    "sweep seeds reversed": ("lisan-sweep", "seeds '3-1': the range 3-1 runs backwards (write 1-3)"),
+    "report missing": ("lisan-report", "no such folder: ", "no-sweep-here"),
     "export netlist": ("lisan-export", "is a lisan netlist, not an actor checkpoint", "lisan-run"),
     "run folder": ("lisan-run", "a-folder is a folder", "netlist file"),
     "run onnx": ("lisan-run", "is an ONNX model, not a netlist", "--backend onnx"),
@@ -44,6 +64,13 @@ def test_errors_name_what_was_given(results, case):
     line = assert_one_line_error(results[2][case], prog, *fragments)
     assert results[2][case].returncode == 2
     assert "Python objects" not in line and "not found" not in line.replace("file not found", "")
+    assert "--onnx" not in line or case == "run onnx"
+    assert "codec" not in line and "holds no sweep" not in line and "at least one seed" not in line
+
+
+def test_nothing_written_where_refused(results):
+    _, d, _ = results
+    assert not (d / "out").exists() and not (d / "t").exists() and not (d / "sw").exists()
 
 
 @pytest.mark.parametrize("buffered", [False, True])

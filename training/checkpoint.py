@@ -58,9 +58,19 @@ def save_torch_atomic(obj: dict, path: str | Path) -> None:
 
 def load_torch_file(path: str | Path, what: str = "checkpoint") -> dict:
     """torch.load with weights_only=True; any failure becomes a one-line LisanError."""
+    from lisan_deploy.filekind import describe, file_kind
+
     path = Path(path)
     if not path.is_file():
         raise LisanError(f"{what} not found: {path}")
+    kind = file_kind(path)
+    if kind in ("binary", "text", "empty"):
+        raise LisanError(f"{path}: not a readable {what} ({describe(kind)}, not the zip archive or pickle that "
+                         "torch.save writes)")
+    if kind not in ("torch", "pickle"):
+        noun = "an actor checkpoint (.pt)" if what == "checkpoint" else f"a {what}"
+        hint = ": a netlist runs with lisan-run" if kind == "netlist" else ""
+        raise LisanError(f"{path} is {describe(kind)}, not {noun}{hint}")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a bad file: report them all the same way

@@ -114,6 +114,10 @@ def read_sweep(sweep_dir: str | Path, finished_only: bool = False) -> tuple[list
     """The sweep's groups (in the grid's order) and the trials left out: those with no evaluation yet,
     and with `finished_only` those not finished."""
     sweep_dir = Path(sweep_dir)
+    if not sweep_dir.exists():
+        raise LisanError(f"no such folder: {sweep_dir}")
+    if not sweep_dir.is_dir():
+        raise LisanError(f"{sweep_dir} is a file: give the sweep's folder (the one lisan-sweep wrote, holding sweep.json)")
     path = sweep_dir / "sweep.json"
     try:
         sweep = json.loads(path.read_text())
