@@ -1,6 +1,6 @@
 """What every command-line entry point shares: one-line errors, a non-zero exit, no traceback, and
-argument types that refuse out-of-range values at parse time (argparse then prints the usage and
-one line naming the flag)."""
+argument types that refuse out-of-range values at parse time (argparse then prints one line naming
+the flag, `prog: error: argument --steps: must be at least 1, got 0`, without the usage, and exits 2)."""
 
 from __future__ import annotations
 
@@ -38,10 +38,23 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr, `prog: error: message`, exit 2: the line
+    that names the flag, without the usage (8-25 lines here) that argparse prints above it. `--help` is
+    where the usage is."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """`--version`: `prog 0.1.0` on stdout, exit 0 (the toolkit's version, as in netlists and logs)."""
+    """What every command's parser gets, once, right after it is built: `--version` (`prog 0.1.0` on stdout,
+    exit 0; the toolkit's version, as in netlists and logs), and one-line errors (a plain ArgumentParser
+    becomes a OneLineErrorParser, so do the subcommand parsers added to it afterwards)."""
     from . import __version__
 
+    if type(parser) is argparse.ArgumentParser:
+        parser.__class__ = OneLineErrorParser
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
                         help="print the toolkit's version and exit")
     return parser

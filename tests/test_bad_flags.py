@@ -1,7 +1,7 @@
 """Bad flag values and bad paths across the command-line tools: refused in one line, never a traceback.
 
-Out-of-range numbers are refused by argparse (its usage, then one `prog: error: argument --flag: ...`
-line, exit 2); everything else by the tools' own one-line errors (exit 2).
+Out-of-range numbers are refused by argparse (one `prog: error: argument --flag: ...` line, exit 2);
+everything else by the tools' own one-line errors (exit 2).
 """
 
 import json
@@ -18,9 +18,9 @@ from lisan_deploy.errors import LisanError
 def assert_argparse_error(res, prog: str, flag: str, fragment: str) -> None:
     assert res.returncode == 2, (res.returncode, res.stderr)
     assert "Traceback" not in res.stderr, res.stderr
-    last = res.stderr.strip().splitlines()[-1]
-    assert last.startswith(f"{prog}: error: argument {flag}: "), last
-    assert fragment in last, last
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"{prog}: error: argument {flag}: "), res.stderr
+    assert fragment in lines[0], lines[0]
 
 
 @pytest.fixture(scope="module")

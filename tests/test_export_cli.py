@@ -185,12 +185,12 @@ def test_bad_input_gives_one_line(runs, case, needle):
 
 
 def test_bits_out_of_range_is_refused_by_argparse_before_loading(runs):
-    """--bits is checked as it is parsed (usage, then one line naming the flag), not after the checkpoint loads:
+    """--bits is checked as it is parsed (one line naming the flag), not after the checkpoint loads:
     a missing checkpoint is not even looked at."""
     d, results = runs
     for case in ("bits 9", "bits 1 missing checkpoint"):
         proc = results[case]
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
-        last = proc.stderr.strip().splitlines()[-1]
-        assert last.startswith("lisan-export: error: argument --bits: must lie in 2..8, got "), last
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("lisan-export: error: argument --bits: must lie in 2..8, got ")
         assert "not found" not in proc.stderr and proc.stdout == ""

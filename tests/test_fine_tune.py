@@ -204,7 +204,7 @@ def test_bad_fine_tuning_input_is_one_line_and_writes_nothing(source, tmp_path):
                                    "--steps", "200"], capture_output=True, text=True, timeout=120)
              for name, (argv, _) in cases.items()}
     for name, (_, fragment) in cases.items():
-        if name in ("width", "width-low"):  # argparse: usage, then one error line naming the flag
+        if name in ("width", "width-low"):  # argparse: one error line naming the flag
             assert procs[name].returncode == 2 and "--fixed-point" in procs[name].stderr, procs[name].stderr
             assert fragment in procs[name].stderr
         else:

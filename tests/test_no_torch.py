@@ -62,6 +62,8 @@ def test_train_and_export_answer_help_version_and_bad_flags_without_torch_or_onn
         script = block + f"import runpy, sys; sys.argv = ['x', *{argv!r}]; runpy.run_module({module!r}, run_name='__main__')"
         r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
         assert r.returncode == code, (module, argv, r.stderr)
-        assert "Traceback" not in r.stderr and ("usage:" in r.stderr) == (code == 2), (module, argv, r.stderr)
+        assert "Traceback" not in r.stderr and ("usage:" in r.stdout) == (argv == ["--help"]), (module, argv, r.stderr)
+        if code == 2:  # argparse's refusal: one line naming the flag
+            assert len(r.stderr.splitlines()) == 1 and " error: argument " in r.stderr, (module, argv, r.stderr)
     import lisan_deploy.training as training  # the API itself still loads, on first use
     assert training.build_actor is build_actor
