@@ -209,6 +209,8 @@ def start_ray(args):
     kwargs = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
     try:
         if args.address:
+            # Ray retries a cluster that does not answer for about 20 attempts of 40 s: 2 attempts, unless set.
+            os.environ.setdefault("RAY_gcs_server_port_wait_time_s", "2")
             ray.init(address=args.address, **kwargs)
         else:
             # A small object store: the trials exchange only their summaries.
