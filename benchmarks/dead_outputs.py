@@ -95,14 +95,29 @@ def train_seed(run_dir: str, seed: int, flags: list[str], steps: int) -> int:
     return seed
 
 
+def constant_output(curve_row: dict, diagnostics_row: dict | None) -> bool | None:
+    """Whether every output neuron's spike count is the same for every state (the actor gives one
+    action): curve.csv's out_constant, else diagnostics.csv's, else its action std of exactly 0."""
+    for row, column in ((curve_row, "out_constant"), (diagnostics_row, "out_constant")):
+        if row is not None and row.get(column) is not None:
+            return row[column] >= DEAD
+    if diagnostics_row is not None and diagnostics_row.get("act_std") is not None:
+        return diagnostics_row["act_std"] == 0.0
+    return None
+
+
 def seed_summary(run_dir: Path, checks: list[int]) -> dict:
+    """At each check step: `dead` (one action for every state), `silent_saturated` (every output neuron
+    silent or firing at every timestep: the stricter criterion), the shares behind it, and the return."""
     rows = {int(r["step"]): r for r in read_rows(run_dir / "curve.csv")}
-    out = {"dead": {}, "return": {}, "silent": {}, "saturated": {}}
+    diagnostics = {int(r["step"]): r for r in read_rows(run_dir / DIAGNOSTICS)}
+    out = {"dead": {}, "silent_saturated": {}, "return": {}, "silent": {}, "saturated": {}}
     for step in checks:
         r = rows.get(step)
         if r is None or r["out_never"] is None:
             continue
-        out["dead"][step] = r["out_never"] + r["out_always"] >= DEAD
+        out["silent_saturated"][step] = r["out_never"] + r["out_always"] >= DEAD
+        out["dead"][step] = constant_output(r, diagnostics.get(step))
         out["return"][step] = r["eval_return"]
         out["silent"][step], out["saturated"][step] = r["out_never"], r["out_always"]
     out["best"] = max((r["eval_return"] for r in rows.values()), default=None)
@@ -112,32 +127,83 @@ def seed_summary(run_dir: Path, checks: list[int]) -> dict:
 
 def report(out_dir: Path, seeds: list[int], checks: list[int], flags: list[str]) -> tuple[str, dict]:
     per_seed = {s: seed_summary(out_dir / f"s{s}", checks) for s in seeds}
-    head = "seed  " + "  ".join(f"dead@{c // 1000}k" for c in checks) + \
-        f"  silent/saturated@{checks[-1] // 1000}k  return@{checks[-1] // 1000}k      best"
-    lines = [f"{' '.join(flags) or 'lisan-train defaults'}; {len(seeds)} seeds", head]
+    last = checks[-1]
+    cell = {True: "dead", False: "alive", None: "?"}
+    head = "seed  " + "  ".join(f"{c // 1000}k".rjust(5) for c in checks) + \
+        f"  silent/saturated@{last // 1000}k  return@{last // 1000}k      best"
+    lines = [f"{' '.join(flags) or 'lisan-train defaults'}; {len(seeds)} seeds",
+             "dead: every output neuron's spike count the same for every state (one action whatever the state)",
+             head]
     for s, r in per_seed.items():
-        cells = [("yes" if r["dead"][c] else "no").rjust(len(f"dead@{c // 1000}k")) if c in r["dead"]
-                 else "-".rjust(len(f"dead@{c // 1000}k")) for c in checks]
-        last = checks[-1]
+        cells = [cell[r["dead"][c]].rjust(5) if c in r["dead"] else "-".rjust(5) for c in checks]
         sat = f"{r['silent'][last]:.0%}/{r['saturated'][last]:.0%}" if last in r["silent"] else "-"
         ret = f"{r['return'][last]:.1f}" if last in r["return"] else "-"
         best = f"{r['best']:.1f}" if r["best"] is not None else "-"
         lines.append(f"{s:>4}  " + "  ".join(cells) + f"  {sat:>21}  {ret:>10}  {best:>8}")
-    done = [r for r in per_seed.values() if checks[-1] in r["dead"]]
+    reached = {c: sum(c in r["dead"] for r in per_seed.values()) for c in checks}
     dead = {c: sum(bool(r["dead"].get(c)) for r in per_seed.values()) for c in checks}
-    lines.append("dead: " + ", ".join(f"{dead[c]} of {sum(c in r['dead'] for r in per_seed.values())} at "
-                                      f"{c // 1000}k" for c in checks))
+    strict = {c: sum(bool(r["silent_saturated"].get(c)) for r in per_seed.values()) for c in checks}
+    lines.append("dead: " + ", ".join(f"{dead[c]} of {reached[c]} at {c // 1000}k" for c in checks))
+    lines.append("every output neuron silent or firing at every timestep: " +
+                 ", ".join(f"{strict[c]} of {reached[c]} at {c // 1000}k" for c in checks))
+    done = [r for r in per_seed.values() if last in r["return"]]
     if done:
         import numpy as np
 
-        rets = np.array([r["return"][checks[-1]] for r in done])
-        lines.append(f"return at {checks[-1] // 1000}k: mean {rets.mean():.1f}, median {np.median(rets):.1f} "
+        rets = np.array([r["return"][last] for r in done])
+        lines.append(f"return at {last // 1000}k: mean {rets.mean():.1f}, median {np.median(rets):.1f} "
                      f"over {len(done)} seeds (each the mean of the evaluation's episodes)")
     results = {"flags": flags, "checks": checks,
                "seeds": {str(s): {k: ({str(c): v for c, v in r[k].items()} if isinstance(r[k], dict) else r[k])
                                   for k in r} for s, r in per_seed.items()},
-               "dead": {str(c): dead[c] for c in checks}}
+               "dead": {str(c): dead[c] for c in checks}, "silent_saturated": {str(c): strict[c] for c in checks},
+               "reached": {str(c): reached[c] for c in checks}}
     return "\n".join(lines), results
+
+
+# The panels of --plot: (title, y label, [(diagnostics column, line style label)], log scale).
+PANELS = [
+    ("output neurons that carry no state", "share of output neurons",
+     [("out_constant", "same spike count for every state"), ("out_dead_neurons", "silent or firing at every step")], False),
+    ("surrogate mass", "share of voltages in |V - Vth| < w",
+     [("l3_in_window", "output layer"), ("l2_in_window", "hidden 2"), ("l1_in_window", "hidden 1")], False),
+    ("output layer voltage", "V (threshold 0.5)", [("out_v_mean", "mean"), ("out_v_std", "std")], False),
+    ("the actor's state dependence", "std of the action over states", [("act_std", "")], False),
+    ("actor gradient (TD3 loss)", "norm", [("grad_out", "output layer W"), ("grad_in", "first layer W")], True),
+    ("critic's action gradient dQ/da", "share / agreement",
+     [("dqda_agreement", "agreement over states"), ("dqda_outward", "pushes outward")], False),
+]
+
+
+def plot_diagnostics(out_dir: Path, seeds: list[int], path: Path, title: str) -> None:
+    """diagnostics.csv of `seeds` over training, one colour per seed, one panel per quantity."""
+    from lisan_deploy.plotting import pyplot, save_figure
+
+    plt = pyplot()
+    fig, axes = plt.subplots(3, 2, figsize=(12, 10), sharex=True)
+    styles = ["-", "--", ":"]
+    for i, seed in enumerate(seeds):
+        rows = read_rows(out_dir / f"s{seed}" / DIAGNOSTICS)
+        if not rows:
+            raise LisanError(f"{out_dir / f's{seed}'} has no {DIAGNOSTICS}")
+        steps = [r["step"] / 1000 for r in rows]
+        for ax, (name, ylabel, columns, log) in zip(axes.flat, PANELS):
+            for style, (column, label) in zip(styles, columns):
+                if column not in rows[0]:
+                    continue
+                values = [r[column] for r in rows]
+                ax.plot(steps, values, style, color=f"C{i}", lw=1.3,
+                        label=f"s{seed}" + (f": {label}" if label else ""))
+            ax.set_title(name)
+            ax.set_ylabel(ylabel)
+            ax.set_yscale("log" if log else "linear")
+            ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("environment steps (thousands; updates start at the end of the random actions)")
+    for ax in axes.flat:
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle(title)
+    save_figure(fig, path)
 
 
 def open_bench(out_dir: Path, args, flags: list[str]) -> dict:
@@ -172,6 +238,10 @@ def main(argv=None) -> int:
                    help="steps at which the table says whether the output population is dead (evaluation steps)")
     p.add_argument("--jobs", type=count(1), default=2, help="seeds trained at once (one torch thread each)")
     p.add_argument("--report-only", action="store_true", help="train nothing: the table of the folder as it is")
+    p.add_argument("--plot", type=Path, default=None, metavar="PNG",
+                   help="also draw the diagnostics of --plot-seeds over training into PNG")
+    p.add_argument("--plot-seeds", default=None, help="the seeds --plot draws (default: the first two of --seeds)")
+    p.add_argument("--title", default=None, help="the plot's title (default: the flags)")
     add_json_flag(p)
     args = p.parse_args(own)
     seeds = parse_seeds(args.seeds)
@@ -181,6 +251,9 @@ def main(argv=None) -> int:
         train_all(args.out, seeds, flags, args.steps, args.jobs, args.check)
     table, results = report(args.out, seeds, args.check, flags)
     print_report(table, results, args.json)
+    if args.plot is not None:
+        plot_seeds = parse_seeds(args.plot_seeds) if args.plot_seeds else seeds[:2]
+        plot_diagnostics(args.out, plot_seeds, args.plot, args.title or " ".join(flags))
     return 0
 
 
@@ -200,7 +273,7 @@ def train_all(out_dir: Path, seeds: list[int], flags: list[str], steps: int, job
                 if step != seen[s]:
                     seen[s] = step
                     r = seed_summary(out_dir / f"s{s}", sorted({*checks, step}))
-                    dead = "dead" if r["dead"].get(step) else "alive"
+                    dead = {True: "dead", False: "alive", None: "?"}[r["dead"].get(step)]
                     print(f"[{time.perf_counter() - started:7.0f} s] s{s} at step {step}: output {dead}, "
                           f"return {r['return'].get(step, float('nan')):.1f}", file=sys.stderr, flush=True)
             for f in done:

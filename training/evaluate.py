@@ -50,14 +50,18 @@ DEAD_SAMPLE = 1000  # the most recent stored observations the output population 
 
 
 @torch.no_grad()
-def output_saturation(actor: torch.nn.Module, obs: np.ndarray) -> tuple[float, float] | None:
-    """Fractions of output neurons that never fire, and that fire at every timestep, over `obs`
-    (raw observations, shape (n, obs_dim)). Either kind passes no surrogate gradient once its voltage
-    is far from threshold: a population that is all of them is dead. None for a non-spiking actor or
-    no observations. Random generators are left as they were (a Poisson encoder draws here)."""
+def output_saturation(actor: torch.nn.Module, obs: np.ndarray) -> tuple[float, float, float] | None:
+    """Fractions of output neurons that never fire, that fire at every timestep, and whose spike count
+    is the same for every one of `obs` (raw observations, shape (n, obs_dim)). Each kind carries no
+    state and, once its voltage is far from threshold, passes no rectangular surrogate gradient: a
+    population whose every neuron is constant gives one action for every state, and is dead. None for a
+    non-spiking actor or no observations. Random generators are left as they were (a Poisson encoder
+    draws here)."""
     if not hasattr(actor, "trace") or len(obs) == 0:
         return None
     with torch.random.fork_rng():
         spikes = actor.trace(torch.as_tensor(obs, dtype=torch.float32))["spikes"][-1]  # (T, n, N)
     rate = spikes.mean(dim=(0, 1))
-    return float((rate == 0).double().mean()), float((rate == 1).double().mean())
+    counts = spikes.sum(0)
+    constant = (counts == counts[:1]).all(0)
+    return float((rate == 0).double().mean()), float((rate == 1).double().mean()), float(constant.double().mean())
