@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from lisan_deploy.cli import HelpFormatter, add_version, count, examples, run_main, seed
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
 from lisan_deploy.errors import LisanError
 
 
@@ -35,7 +35,7 @@ def load_observations(path: str | Path, obs_dim: int):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineErrorParser(
         prog="lisan-export",
         description="Convert a lisan-deploy actor checkpoint into a fixed-point spiking netlist (JSON) and an "
                     "integer ONNX model (--int8 or --bits N), or into a float ONNX model (no --int8/--bits). "

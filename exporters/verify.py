@@ -15,13 +15,13 @@ from typing import Sequence
 import numpy as np
 
 from lisan_deploy.atomic import check_writable
-from lisan_deploy.cli import HelpFormatter, add_version, examples, real, run_main
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, real, run_main
 from lisan_deploy.errors import LisanError, shorten
 from lisan_deploy.runtime.raster import unpack_layer
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineErrorParser(
         prog="lisan-verify",
         description="Replay the observations of a lisan-run MCAP log through the float actor and report spike "
                     "agreement per layer and per timestep, firing rates, action error and (with --closed-loop) the "

@@ -48,13 +48,9 @@ class OneLineErrorParser(argparse.ArgumentParser):
 
 
 def add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """What every command's parser gets, once, right after it is built: `--version` (`prog 0.1.0` on stdout,
-    exit 0; the toolkit's version, as in netlists and logs), and one-line errors (a plain ArgumentParser
-    becomes a OneLineErrorParser, so do the subcommand parsers added to it afterwards)."""
+    """`--version`: `prog 0.1.0` on stdout, exit 0 (the toolkit's version, as in netlists and logs)."""
     from . import __version__
 
-    if type(parser) is argparse.ArgumentParser:
-        parser.__class__ = OneLineErrorParser
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
                         help="print the toolkit's version and exit")
     return parser

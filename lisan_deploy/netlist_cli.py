@@ -9,12 +9,12 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from .cli import HelpFormatter, add_version, examples, run_main
+from .cli import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
 from .errors import LisanError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineErrorParser(
         prog="lisan-netlist",
         description="Check a lisan-netlist (schema, semantics, content hash) or accept an intended hand edit by "
                     "recomputing its content hash. Every loader (lisan-run, lisan-energy, lisan-verify) runs the "

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from lisan_deploy.cli import HelpFormatter, add_version, count, examples, run_main, seed
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
 from lisan_deploy.energy import ENERGY_MODELS
 from lisan_deploy.errors import LisanError
 
@@ -16,7 +16,7 @@ from .backends import BACKENDS
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineErrorParser(
         prog="lisan-run",
         description="Run a lisan-netlist in closed loop on a Gymnasium MuJoCo task with the pure-numpy integer "
                     "engine (or its integer ONNX model) and log every step, spike raster and episode to MCAP.",

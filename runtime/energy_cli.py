@@ -11,7 +11,7 @@ from typing import Sequence
 import numpy as np
 
 from lisan_deploy.atomic import check_writable
-from lisan_deploy.cli import HelpFormatter, add_version, examples, real, run_main
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, real, run_main
 from lisan_deploy.energy import ENERGY_MODELS, stage_energy_pj
 
 from .raster import unpack_layer
@@ -20,7 +20,7 @@ KEYS = ("spikes", "synops", "macs", "neuron_updates")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineErrorParser(
         prog="lisan-energy",
         description="Per-layer SynOps, neuron updates and energy per inference of a lisan-netlist, beside the dense "
                     "ANN of the same layer sizes. Without --log: the calibration estimate stored in the netlist. "

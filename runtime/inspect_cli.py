@@ -10,11 +10,11 @@ from typing import Sequence
 import numpy as np
 
 from lisan_deploy.atomic import check_writable
-from lisan_deploy.cli import HelpFormatter, add_version, examples, run_main
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineErrorParser(
         prog="lisan-inspect",
         description="Summarise a lisan-run MCAP log: channels, message counts, schemas, time span, compression, "
                     "completeness, episode returns, firing rate per layer, SynOps and energy per episode.",

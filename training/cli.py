@@ -7,7 +7,7 @@ import dataclasses
 import sys
 from typing import Sequence
 
-from lisan_deploy.cli import HelpFormatter, add_version, count, examples, run_main, seed
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
 from lisan_deploy.config import (CODINGS, LATERALS, PRESETS, RESETS, SURROGATES, FineTuneMethod, TD3Config,
                                  preset_config)
 from lisan_deploy.envs import SHORT_NAMES
@@ -61,7 +61,7 @@ TD3_TYPES = {"update_after": count(0), "update_every": count(1), "actor_lr_warmu
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineErrorParser(
         prog="lisan-train",
         description="Train a spiking actor (LISAN or a baseline) with TD3. Writes checkpoints (latest.pt, "
                     "best.pt), a resumable training state (resume.pt) and the learning curve (curve.csv, "

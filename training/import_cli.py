@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lisan_deploy.cli import HelpFormatter, add_version, examples, run_main
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
 from lisan_deploy.errors import LisanError
 
 # What a pickled numpy array (or a list of them) needs, in numpy 1 and numpy 2 spellings.
@@ -68,7 +68,7 @@ def load_stats(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lisan-import",
+    p = OneLineErrorParser(prog="lisan-import",
                                 description="Convert an actor trained elsewhere into a lisan-deploy checkpoint.",
                                 epilog=examples("lisan-import popsan actor_state_dict.pt --stats obs.json "
                                                 "--env halfcheetah --out popsan.pt"),

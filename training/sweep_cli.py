@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from lisan_deploy.cli import HelpFormatter, add_version, count, examples, real, run_main
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, count, examples, real, run_main
 from lisan_deploy.errors import LisanError, shorten
 
 from lisan_deploy.cli import parse_seeds
@@ -19,7 +19,7 @@ from .sweep import Grid, Task, check_trials, make_tasks, open_sweep, read_status
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineErrorParser(
         prog="lisan-sweep",
         description="Train a grid of lisan-train runs (environments x presets x seeds x any other flag) on Ray: "
                     "one trial per core of a local Ray by default, or on an existing Ray cluster. Each trial is a "

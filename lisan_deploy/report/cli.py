@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Sequence
 
 from lisan_deploy.atomic import make_folder, write_text_atomic
-from lisan_deploy.cli import HelpFormatter, add_version, examples, run_main
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
 from lisan_deploy.errors import LisanError
 
 MARKER = ".lisan-report"  # a folder holding it is a report's: its files are rewritten without --force
@@ -16,7 +16,7 @@ OUTPUTS = ("table2.md", "table2.csv", "curves.png", "codings.png", "neurons.png"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineErrorParser(
         prog="lisan-report",
         description="Report a lisan-sweep: Table 2 as the LISAN paper defines it (per model and environment, the "
                     "maximum over evaluations of the return averaged over seeds; and each seed's best, mean +- std) "
