@@ -236,6 +236,10 @@ class TD3Config:
     # The actor's learning rate rises linearly from 0 to actor_lr over the first `actor_lr_warmup` updates
     # (0: actor_lr from the first update), while the critics learn what the random-action data says.
     actor_lr_warmup: int = 0
+    # A pop-det actor trains on Poisson-coded input at first: the share of Poisson-coded samples (in the
+    # updates and in the actions it collects) falls linearly from 1 to 0 over the first `poisson_anneal`
+    # updates, then the deterministic encoder alone, as deployed (0: deterministic from the start).
+    poisson_anneal: int = 0
 
     def __post_init__(self) -> None:
         check_config("TD3 configuration", [
@@ -251,6 +255,7 @@ class TD3Config:
             (self.update_after is None or self.update_after >= 0, "update_after must not be negative"),
             (self.update_every >= 1, "update_every must be at least 1"),
             (self.actor_lr_warmup >= 0, "actor_lr_warmup must not be negative"),
+            (self.poisson_anneal >= 0, "poisson_anneal must not be negative"),
             (len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1, "critic_hidden needs positive sizes"),
         ])
 
@@ -259,6 +264,12 @@ class TD3Config:
         if self.actor_lr_warmup <= 0 or updates >= self.actor_lr_warmup:
             return self.actor_lr
         return self.actor_lr * updates / self.actor_lr_warmup
+
+    def poisson_share_at(self, updates: int) -> float:
+        """The share of Poisson-coded samples once `updates` updates are done (0 for the first after them)."""
+        if self.poisson_anneal <= 0 or updates >= self.poisson_anneal:
+            return 0.0
+        return (self.poisson_anneal - updates) / self.poisson_anneal
 
     @property
     def first_update(self) -> int:

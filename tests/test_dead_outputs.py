@@ -105,3 +105,75 @@ def test_the_first_actor_step_is_the_warmed_up_learning_rate():
     step = (actor.decoder.bias.detach() - w).abs()
     torch.testing.assert_close(step, torch.full_like(step, 2e-5), rtol=1e-3, atol=0)
     assert agent.actor_opt.param_groups[0]["lr"] == pytest.approx(2e-5)
+
+
+def test_poisson_anneal_schedule_by_hand():
+    cfg = TD3Config(poisson_anneal=200)
+    assert [cfg.poisson_share_at(u) for u in (0, 50, 199, 200, 5000)] == [1.0, 0.75, 0.005, 0.0, 0.0]
+    assert TD3Config().poisson_share_at(0) == 0.0
+
+
+def test_the_encoder_mixes_poisson_coding_only_in_training():
+    """share 0, or eval mode: the deterministic encoder exactly; share 1 in training: Poisson spikes, whose
+    mean count over many draws is T A (the deterministic count is floor(T A / theta))."""
+    actor = small_actor(coding="pop-det")
+    enc = actor.encoder
+    a = torch.full((4000, 30), 0.3)
+    det = enc.code(a)
+    assert det.sum(0).unique().tolist() == [1.0]  # floor(5 * 0.3 / 0.999) = 1
+    enc.poisson_share = 1.0
+    torch.manual_seed(3)
+    mixed = enc.code(a)
+    assert not torch.equal(mixed, det)
+    assert mixed.sum(0).mean().item() == pytest.approx(5 * 0.3, abs=0.01)
+    enc.eval()
+    assert torch.equal(enc.code(a), det)
+    enc.train()
+    enc.poisson_share = 0.25
+    rows_poisson = ~(enc.code(a) == det).all(0).all(1)  # a Poisson row can equal the det one by chance
+    assert 0.2 < rows_poisson.float().mean().item() <= 0.25 + 0.03
+
+
+def test_td3_sets_the_poisson_share_of_actor_and_target_per_update():
+    from lisan_deploy.training.buffer import Batch
+    from lisan_deploy.training.td3 import TD3Agent
+
+    actor = small_actor(coding="pop-det")
+    agent = TD3Agent(actor, TD3Config(poisson_anneal=4, batch_size=8, buffer_size=8))
+    g = torch.Generator().manual_seed(1)
+    batch = Batch(torch.randn(8, 3, generator=g), torch.rand(8, 2, generator=g) * 2 - 1, torch.randn(8, generator=g),
+                  torch.randn(8, 3, generator=g), torch.zeros(8))
+    shares = []
+    for _ in range(5):
+        agent.update(batch)
+        shares.append((agent.actor.encoder.poisson_share, agent.actor_target.encoder.poisson_share))
+    assert shares == [(1.0, 1.0), (0.75, 0.75), (0.5, 0.5), (0.25, 0.25), (0.0, 0.0)]
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--surrogate", "triangle"], "surrogate must be one of rectangle, fast-sigmoid, not 'triangle'"),
+    (["--preset", "dan", "--poisson-anneal", "100"], "poisson_anneal mixes Poisson coding into a pop-det"),
+    (["--coding", "pop-poisson", "--poisson-anneal", "100"], "with pop-poisson coding"),
+    (["--actor-lr-warmup", "-1"], "--actor-lr-warmup: must be at least 0"),
+])
+def test_bad_remedy_flags_are_one_line(tmp_path, argv, fragment):
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "lisan_deploy.training.cli", "--env", "Pendulum-v1", "--steps", "10",
+                          "--out", str(tmp_path / "run"), *argv], capture_output=True, text=True)
+    assert out.returncode != 0 and fragment in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("flag", ["--actor-lr-warmup", "--poisson-anneal"])
+def test_early_training_schedules_are_refused_with_fixed_point(tmp_path, flag):
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "lisan_deploy.training.cli", "--fixed-point", "8", "--init",
+                          "examples/hopper-lisan/actor.pt", flag, "100", "--steps", "10",
+                          "--out", str(tmp_path / "run")], capture_output=True, text=True)
+    assert out.returncode != 0 and "do not apply" in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr

@@ -16,7 +16,8 @@ from lisan_deploy.training.recipe import RECIPES, Recipe
 
 DEFAULT_STEPS = 1_000_000
 # Fine-tuning starts from a trained actor: small steps, no random-action phase.
-FINE_TUNE_DEFAULTS = {"actor_lr": 1e-5, "start_steps": 0, "expl_noise": 0.1}
+FINE_TUNE_DEFAULTS = {"actor_lr": 1e-5, "start_steps": 0, "expl_noise": 0.1, "actor_lr_warmup": 0,
+                      "poisson_anneal": 0}
 
 
 def bits_type(text: str) -> int:
@@ -56,8 +57,12 @@ TD3_HELP = {
     "update_after": "step from which updates happen (default: where the random actions end; PopSAN's code: 1000)",
     "update_every": "every N steps, N updates in a row (default 1; PopSAN's code: 50)",
     "actor_lr_warmup": "updates over which the actor's learning rate rises linearly from 0 to --actor-lr (0: none)",
+    "poisson_anneal": "updates over which a pop-det actor's input is partly Poisson-coded in training, the share "
+                      "falling linearly from 1 to 0 (0: deterministic from the start; evaluation and export "
+                      "always see the deterministic encoder)",
 }
-TD3_TYPES = {"update_after": count(0), "update_every": count(1), "actor_lr_warmup": count(0)}  # the rest: the type of the field's default
+TD3_TYPES = {"update_after": count(0), "update_every": count(1), "actor_lr_warmup": count(0),
+             "poisson_anneal": count(0)}  # the rest: the type of the field's default
 
 
 def build_parser() -> argparse.ArgumentParser:

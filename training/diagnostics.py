@@ -54,7 +54,12 @@ def actor_diagnostics(actor: torch.nn.Module, critic: torch.nn.Module, obs: np.n
 @torch.no_grad()
 def _spike_statistics(actor, raw: torch.Tensor) -> dict[str, float]:
     cfg = actor.config
-    trace = actor.trace(raw)
+    training = actor.training
+    actor.eval()  # the deterministic encoder, as deployed, whatever a training schedule mixes in
+    try:
+        trace = actor.trace(raw)
+    finally:
+        actor.train(training)
     out: dict[str, float] = {}
     for l, (spikes, volts) in enumerate(zip(trace["spikes"], trace["volts"]), start=1):
         out[f"l{l}_in_window"] = float((volts - cfg.threshold).abs().lt(cfg.surrogate_window).double().mean())

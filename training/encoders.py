@@ -15,6 +15,11 @@ and over T timesteps t = 1..T the codings produce the encoder output E_ik(t):
                  count over T steps is exactly T A / theta (pop-det's is floor(T A / theta), biased low),
                  so it is the unbiased "uniform" counterpart of the deterministic coding.
 
+In training, a `pop-det` encoder can mix in Poisson coding: with `poisson_share` p > 0 and the module in
+training mode, each sample of a batch is Poisson-coded with probability p, and deterministically
+otherwise (TD3Config.poisson_anneal sets p; evaluation, tracing in eval mode and export see the
+deterministic encoder alone).
+
 theta is the encoder threshold (0.999 in PopSAN). Spikes pass gradients straight through (dE/du = 1,
 dE/dA = 1 for Poisson), as in PopSAN's code. The output is time-major: (T, batch, obs_dim * K).
 
@@ -46,6 +51,7 @@ class PopulationEncoder(nn.Module):
         self.std = nn.Parameter(torch.full((1, obs_dim, pop), float(std_init)))
         self.obs_dim, self.pop, self.coding = obs_dim, pop, coding
         self.timesteps, self.threshold = timesteps, threshold
+        self.poisson_share = 0.0  # a training schedule's, not a parameter: see the module docstring
 
     def stimulation(self, obs: torch.Tensor) -> torch.Tensor:
         """A = exp(-(x - mu)^2 / (2 sigma^2)), shape (batch, obs_dim * pop)."""
@@ -65,7 +71,11 @@ class PopulationEncoder(nn.Module):
         if self.coding == "pop-det":
             as_neuron = NeuronParams(current_decay=0.0, voltage_decay=1.0, threshold=self.threshold,
                                      window=float("inf"), reset=Reset.SOFT)
-            return SpikingRecurrence.apply(a.unsqueeze(0).expand(T, *a.shape), None, as_neuron)
+            det = SpikingRecurrence.apply(a.unsqueeze(0).expand(T, *a.shape), None, as_neuron)
+            if self.poisson_share <= 0 or not self.training:
+                return det
+            poisson = torch.rand(a.shape[0], 1, device=a.device) < self.poisson_share
+            return torch.where(poisson, torch.stack([BernoulliST.apply(a) for _ in range(T)]), det)
         u = torch.zeros_like(a)
         if self.coding == "pop-uniform":
             u = torch.rand_like(a) * self.threshold

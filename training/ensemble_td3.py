@@ -15,7 +15,7 @@ from torch import nn
 
 from .buffer import Batch
 from .ensemble import EnsembleActor, EnsembleCritic
-from .td3 import TD3Config, set_learning_rate
+from .td3 import TD3Config, set_learning_rate, set_poisson_share
 
 
 class EnsembleTD3Agent(nn.Module):
@@ -38,6 +38,8 @@ class EnsembleTD3Agent(nn.Module):
     def update(self, batch: Batch) -> None:
         """One TD3 update of every member; `batch` fields are (K, B, dim) (rewards, ends: (K, B))."""
         cfg, limit = self.cfg, self.act_limit
+        if cfg.poisson_anneal:  # the members share the template's encoder, and the schedule
+            set_poisson_share((self.actor.template, self.actor_target.template), cfg.poisson_share_at(self.updates))
         obs, next_obs = self.actor.normalise(batch.obs), self.actor.normalise(batch.next_obs)
 
         with torch.no_grad():

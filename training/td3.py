@@ -25,6 +25,12 @@ def set_learning_rate(opt: torch.optim.Optimizer, lr: float) -> None:
         group["lr"] = lr
 
 
+def set_poisson_share(actors, share: float) -> None:
+    """The share of Poisson-coded samples of the actors' pop-det encoders (encoders.py)."""
+    for actor in actors:
+        actor.encoder.poisson_share = share
+
+
 class TD3Agent(nn.Module):
     """Actor, twin critics, their target copies and optimisers.
 
@@ -71,6 +77,8 @@ class TD3Agent(nn.Module):
     def update(self, batch: Batch, critic_only: bool = False) -> dict[str, float]:
         """One TD3 update; `critic_only` trains the critics alone (their warm-up under a trained actor)."""
         cfg, limit = self.cfg, self.act_limit
+        if cfg.poisson_anneal:
+            set_poisson_share((self.actor, self.actor_target), cfg.poisson_share_at(self.updates))
         # Both critics and the target policy see observations normalised by the live actor's statistics.
         obs, next_obs = self.actor.obs_norm(batch.obs), self.actor.obs_norm(batch.next_obs)
 
