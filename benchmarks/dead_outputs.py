@@ -78,7 +78,7 @@ def last_step(run_dir: Path) -> int:
     return int(rows[-1]["step"]) if rows else 0
 
 
-def train_seed(run_dir: str, seed: int, flags: list[str], steps: int) -> int:
+def train_seed(run_dir: str, seed: int, flags: list[str], steps: int, observe_every: int = 500) -> int:
     """Train (or resume) one seed's run folder to `steps`, recording diagnostics. Runs in a worker."""
     from lisan_deploy.training.cli import build_parser, prepare
 
@@ -91,6 +91,7 @@ def train_seed(run_dir: str, seed: int, flags: list[str], steps: int) -> int:
         argv = [*flags, "--seed", str(seed), "--steps", str(steps), "--out", str(run_dir), "--threads", "1", "--quiet"]
     trainer = prepare(build_parser().parse_args(argv), argv)
     trainer.observer = DiagnosticsLog(run_dir / DIAGNOSTICS, trainer.step)
+    trainer.observe_every = observe_every
     trainer.train(progress=False)
     return seed
 
@@ -209,9 +210,10 @@ def plot_diagnostics(out_dir: Path, seeds: list[int], path: Path, title: str) ->
 def open_bench(out_dir: Path, args, flags: list[str]) -> dict:
     """The benchmark's record in OUT: written on the first start, checked against on later ones."""
     path = out_dir / BENCH_FILE
-    wanted = {"flags": flags, "steps": args.steps, "checks": args.check}
+    wanted = {"flags": flags, "steps": args.steps, "checks": args.check, "diagnose_every": args.diagnose_every}
     if path.is_file():
         have = json.loads(path.read_text())
+        have.setdefault("diagnose_every", 500)
         given = {k: v for k, v in wanted.items() if (k != "flags" or flags)}
         clash = [k for k, v in given.items() if have.get(k) != v]
         if clash:
@@ -237,6 +239,8 @@ def main(argv=None) -> int:
     p.add_argument("--check", type=count(1), nargs="+", default=[20_000, 30_000, 40_000],
                    help="steps at which the table says whether the output population is dead (evaluation steps)")
     p.add_argument("--jobs", type=count(1), default=2, help="seeds trained at once (one torch thread each)")
+    p.add_argument("--diagnose-every", type=count(1), default=500,
+                   help="steps between two diagnostics.csv rows (500 by default; 50 to see the first updates)")
     p.add_argument("--report-only", action="store_true", help="train nothing: the table of the folder as it is")
     p.add_argument("--plot", type=Path, default=None, metavar="PNG",
                    help="also draw the diagnostics of --plot-seeds over training into PNG")
@@ -248,7 +252,7 @@ def main(argv=None) -> int:
     bench = open_bench(args.out, args, flags)
     flags, args.steps, args.check = bench["flags"], bench["steps"], bench["checks"]
     if not args.report_only:
-        train_all(args.out, seeds, flags, args.steps, args.jobs, args.check)
+        train_all(args.out, seeds, flags, args.steps, args.jobs, args.check, bench["diagnose_every"])
     table, results = report(args.out, seeds, args.check, flags)
     print_report(table, results, args.json)
     if args.plot is not None:
@@ -257,14 +261,15 @@ def main(argv=None) -> int:
     return 0
 
 
-def train_all(out_dir: Path, seeds: list[int], flags: list[str], steps: int, jobs: int, checks: list[int]) -> None:
+def train_all(out_dir: Path, seeds: list[int], flags: list[str], steps: int, jobs: int, checks: list[int],
+              observe_every: int) -> None:
     pending = [s for s in seeds if last_step(out_dir / f"s{s}") < steps]
     print(f"{len(seeds) - len(pending)} of {len(seeds)} seeds already finished; training {len(pending)}, "
           f"{jobs} at a time", file=sys.stderr, flush=True)
     ctx = multiprocessing.get_context("spawn")
     started = time.perf_counter()
     with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
-        futures = {pool.submit(train_seed, str(out_dir / f"s{s}"), s, flags, steps): s for s in pending}
+        futures = {pool.submit(train_seed, str(out_dir / f"s{s}"), s, flags, steps, observe_every): s for s in pending}
         seen = {s: last_step(out_dir / f"s{s}") for s in pending}
         while futures:
             done, _ = concurrent.futures.wait(futures, timeout=30, return_when=concurrent.futures.FIRST_COMPLETED)

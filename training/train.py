@@ -162,9 +162,10 @@ class Trainer:
         self.wall_offset = 0.0  # wall time of earlier sessions of a resumed run
         self.resume_step = None  # the step of the last resume point written or loaded
         self.obs = None
-        # Called with the trainer every OBSERVE_EVERY steps and after each evaluation (lisan-sweep's
+        # Called with the trainer every `observe_every` steps and after each evaluation (lisan-sweep's
         # status file); it must not touch the training state.
         self.observer = None
+        self.observe_every = OBSERVE_EVERY
 
     # -- state that survives an interruption ------------------------------------------------------
     def state_dict(self) -> dict:
@@ -288,7 +289,7 @@ class Trainer:
                 bar.set_postfix(self.progress_fields())
                 save_resume_at_episode_end = True
             bar.update(1)
-            if self.observer is not None and (self.step % OBSERVE_EVERY == 0 or self.step % loop.eval_every == 0):
+            if self.observer is not None and (self.step % self.observe_every == 0 or self.step % loop.eval_every == 0):
                 self.observer(self)
             if terminated or truncated:
                 self.episodes += 1
