@@ -130,8 +130,8 @@ def report(out_dir: Path, seeds: list[int], checks: list[int], flags: list[str])
     per_seed = {s: seed_summary(out_dir / f"s{s}", checks) for s in seeds}
     last = checks[-1]
     cell = {True: "dead", False: "alive", None: "?"}
-    head = "seed  " + "  ".join(f"{c // 1000}k".rjust(5) for c in checks) + \
-        f"  silent/saturated@{last // 1000}k  return@{last // 1000}k      best"
+    head = "seed  " + "  ".join(f"{c / 1000:g}k".rjust(5) for c in checks) + \
+        f"  silent/saturated@{last / 1000:g}k  return@{last / 1000:g}k      best"
     lines = [f"{' '.join(flags) or 'lisan-train defaults'}; {len(seeds)} seeds",
              "dead: every output neuron's spike count the same for every state (one action whatever the state)",
              head]
@@ -144,15 +144,15 @@ def report(out_dir: Path, seeds: list[int], checks: list[int], flags: list[str])
     reached = {c: sum(c in r["dead"] for r in per_seed.values()) for c in checks}
     dead = {c: sum(bool(r["dead"].get(c)) for r in per_seed.values()) for c in checks}
     strict = {c: sum(bool(r["silent_saturated"].get(c)) for r in per_seed.values()) for c in checks}
-    lines.append("dead: " + ", ".join(f"{dead[c]} of {reached[c]} at {c // 1000}k" for c in checks))
+    lines.append("dead: " + ", ".join(f"{dead[c]} of {reached[c]} at {c / 1000:g}k" for c in checks))
     lines.append("every output neuron silent or firing at every timestep: " +
-                 ", ".join(f"{strict[c]} of {reached[c]} at {c // 1000}k" for c in checks))
+                 ", ".join(f"{strict[c]} of {reached[c]} at {c / 1000:g}k" for c in checks))
     done = [r for r in per_seed.values() if last in r["return"]]
     if done:
         import numpy as np
 
         rets = np.array([r["return"][last] for r in done])
-        lines.append(f"return at {last // 1000}k: mean {rets.mean():.1f}, median {np.median(rets):.1f} "
+        lines.append(f"return at {last / 1000:g}k: mean {rets.mean():.1f}, median {np.median(rets):.1f} "
                      f"over {len(done)} seeds (each the mean of the evaluation's episodes)")
     results = {"flags": flags, "checks": checks,
                "seeds": {str(s): {k: ({str(c): v for c, v in r[k].items()} if isinstance(r[k], dict) else r[k])
@@ -176,7 +176,7 @@ PANELS = [
 ]
 
 
-def plot_diagnostics(out_dir: Path, seeds: list[int], path: Path, title: str) -> None:
+def plot_diagnostics(out_dir: Path, seeds: list[int], path: Path, title: str, first_step: int = 0) -> None:
     """diagnostics.csv of `seeds` over training, one colour per seed, one panel per quantity."""
     from lisan_deploy.plotting import pyplot, save_figure
 
@@ -184,7 +184,7 @@ def plot_diagnostics(out_dir: Path, seeds: list[int], path: Path, title: str) ->
     fig, axes = plt.subplots(3, 2, figsize=(12, 10), sharex=True)
     styles = ["-", "--", ":"]
     for i, seed in enumerate(seeds):
-        rows = read_rows(out_dir / f"s{seed}" / DIAGNOSTICS)
+        rows = [r for r in read_rows(out_dir / f"s{seed}" / DIAGNOSTICS) if r["step"] >= first_step]
         if not rows:
             raise LisanError(f"{out_dir / f's{seed}'} has no {DIAGNOSTICS}")
         steps = [r["step"] / 1000 for r in rows]
@@ -207,24 +207,30 @@ def plot_diagnostics(out_dir: Path, seeds: list[int], path: Path, title: str) ->
     save_figure(fig, path)
 
 
+DEFAULTS = {"steps": 40_000, "checks": [20_000, 30_000, 40_000], "diagnose_every": 500}
+
+
 def open_bench(out_dir: Path, args, flags: list[str]) -> dict:
-    """The benchmark's record in OUT: written on the first start, checked against on later ones."""
+    """The benchmark's record in OUT: written on the first start, checked against on later ones (what
+    was not given is taken from it)."""
     path = out_dir / BENCH_FILE
-    wanted = {"flags": flags, "steps": args.steps, "checks": args.check, "diagnose_every": args.diagnose_every}
+    given = {"steps": args.steps, "checks": args.check, "diagnose_every": args.diagnose_every}
+    given = {k: v for k, v in given.items() if v is not None}
+    if flags:
+        given["flags"] = flags
     if path.is_file():
-        have = json.loads(path.read_text())
-        have.setdefault("diagnose_every", 500)
-        given = {k: v for k, v in wanted.items() if (k != "flags" or flags)}
+        have = {**DEFAULTS, **json.loads(path.read_text())}
         clash = [k for k, v in given.items() if have.get(k) != v]
         if clash:
             raise LisanError(f"{out_dir} holds a benchmark with other {', '.join(clash)} "
-                             f"({have}): give another folder")
+                             f"({ {k: have[k] for k in clash} }): give another folder")
         return have
     if args.report_only:
         raise LisanError(f"{out_dir} holds no dead-output benchmark ({BENCH_FILE})")
+    record = {"flags": [], **DEFAULTS, **given}
     make_folder(out_dir)
-    write_text_atomic(path, json.dumps(wanted, indent=2) + "\n")
-    return wanted
+    write_text_atomic(path, json.dumps(record, indent=2) + "\n")
+    return record
 
 
 def main(argv=None) -> int:
@@ -235,17 +241,19 @@ def main(argv=None) -> int:
                                 usage="dead_outputs.py OUT [--seeds S] [--steps N] [--jobs J] [-- lisan-train flags]")
     p.add_argument("out", type=Path, help="the benchmark's folder (one lisan-train run folder per seed)")
     p.add_argument("--seeds", default="0-9", help="seeds: a range 0-9 or a list 0,3,5")
-    p.add_argument("--steps", type=count(1), default=40_000, help="environment steps per seed")
-    p.add_argument("--check", type=count(1), nargs="+", default=[20_000, 30_000, 40_000],
-                   help="steps at which the table says whether the output population is dead (evaluation steps)")
+    p.add_argument("--steps", type=count(1), default=None, help="environment steps per seed (default: 40000)")
+    p.add_argument("--check", type=count(1), nargs="+", default=None,
+                   help="evaluation steps at which the table says whether the output population is dead "
+                        "(default: 20000 30000 40000)")
     p.add_argument("--jobs", type=count(1), default=2, help="seeds trained at once (one torch thread each)")
-    p.add_argument("--diagnose-every", type=count(1), default=500,
-                   help="steps between two diagnostics.csv rows (500 by default; 50 to see the first updates)")
+    p.add_argument("--diagnose-every", type=count(1), default=None,
+                   help="steps between two diagnostics.csv rows (default: 500; 50 to see the first updates)")
     p.add_argument("--report-only", action="store_true", help="train nothing: the table of the folder as it is")
     p.add_argument("--plot", type=Path, default=None, metavar="PNG",
                    help="also draw the diagnostics of --plot-seeds over training into PNG")
     p.add_argument("--plot-seeds", default=None, help="the seeds --plot draws (default: the first two of --seeds)")
     p.add_argument("--title", default=None, help="the plot's title (default: the flags)")
+    p.add_argument("--plot-from", type=count(0), default=0, metavar="STEP", help="the plot's first step")
     add_json_flag(p)
     args = p.parse_args(own)
     seeds = parse_seeds(args.seeds)
@@ -257,7 +265,7 @@ def main(argv=None) -> int:
     print_report(table, results, args.json)
     if args.plot is not None:
         plot_seeds = parse_seeds(args.plot_seeds) if args.plot_seeds else seeds[:2]
-        plot_diagnostics(args.out, plot_seeds, args.plot, args.title or " ".join(flags))
+        plot_diagnostics(args.out, plot_seeds, args.plot, args.title or " ".join(flags), args.plot_from)
     return 0
 
 
