@@ -68,7 +68,10 @@ class RunLog:
         """A one-line error unless this is a lisan-run log holding steps to report on."""
         if not self.complete and not self.channels and (self.is_lisan or not self.metadata):
             # cut inside its first chunk (schemas and channels travel in it): nothing to report on
-            raise LisanError(f"{self.path}: TRUNCATED inside its first chunk (killed in its first seconds); "
+            # What is known: where the file ends. Not when or why its writer stopped (a chunk fills after
+            # 256 KiB of messages, which is seconds or minutes of a run depending on the actor and the task).
+            raise LisanError(f"{self.path}: TRUNCATED inside its first chunk (the file ends after {self.size} bytes, "
+                             f"before its first chunk of messages is complete, and has no footer); "
                              f"recovered {self.recovered()}")
         if "lisan-run" not in self.metadata or "/step" not in {c[0] for c in self.channels.values()}:
             raise LisanError(f"{self.path}: an MCAP file, but not a lisan-run log (no lisan-run metadata or /step channel)")

@@ -92,3 +92,14 @@ def test_verify_and_energy_on_a_truncated_log_say_so_and_keep_their_results(cuts
     e = json.loads(res["energy"].stdout)
     assert e["source"].endswith("(TRUNCATED)") and f"measured on {steps} steps" in e["source"]
     assert "TRUNCATED" not in res["verify complete"].stderr and res["verify complete"].returncode == 0
+
+
+def test_a_log_cut_inside_its_first_chunk_says_where_it_ends_not_when_it_was_killed(cuts):
+    runs, d, paths = cuts
+    path = paths["first chunk"]
+    res = run_all({"verify": ("lisan-verify", path, "--against", runs.ex.onnx),
+                   "energy": ("lisan-energy", runs.ex.netlist, "--log", path)}, cwd=d)
+    for prog, r in [("lisan-verify", res["verify"]), ("lisan-energy", res["energy"])]:
+        line = assert_one_line_error(r, prog, "TRUNCATED inside its first chunk",
+                                     f"ends after {path.stat().st_size} bytes", "no footer", "recovered")
+        assert "first seconds" not in line and "killed" not in line, line
