@@ -66,10 +66,28 @@ def check_onnx_sizes(path: Path, session, netlist) -> None:
                              f"the netlist needs {['batch' if d is None else d for d in expected]}")
 
 
+def original_checkpoint(netlist, log_path: Path | None) -> str:
+    """Where the checkpoint that `netlist` was exported from is, in words: its path where it lies where
+    lisan-export and lisan-run put things by default (beside the netlist, whose default log folder is beside
+    it too) and its content matches, else the file name the netlist records."""
+    from .netlist_export import file_sha256
+
+    name = netlist.provenance.get("checkpoint")
+    if not name:
+        return "the checkpoint the netlist records"
+    if log_path is not None:
+        log_path = Path(log_path).resolve()
+        for folder in (log_path.parent.parent, log_path.parent):
+            candidate = folder / name
+            if candidate.is_file() and file_sha256(candidate) == netlist.provenance.get("checkpoint_sha256"):
+                return str(candidate)
+    return f"a file named {name} (not found beside the log or its netlist)"
+
+
 class FloatReference:
     """obs (B, obs_dim) -> (action (B, A), [spikes (T, B, N) per layer])."""
 
-    def __init__(self, path: Path, netlist, any_checkpoint: bool = False):
+    def __init__(self, path: Path, netlist, any_checkpoint: bool = False, log_path: Path | None = None):
         self.path = path
         if path.suffix == ".onnx":
             import onnxruntime as ort
@@ -93,10 +111,13 @@ class FloatReference:
             # A fixed-point checkpoint is compared as what it was trained as: its bit-true forward.
             self.fixed_point = checkpoint_fixed_point(ckpt, path)
             exported_from = netlist.provenance.get("checkpoint_sha256")
-            if not any_checkpoint and exported_from and file_sha256(path) != exported_from:
-                raise LisanError(f"{path} is not the checkpoint the log's netlist was exported from "
-                                 f"({netlist.provenance.get('checkpoint', '?')}, sha256 {exported_from[:12]}); "
-                                 "--any-checkpoint compares anyway")
+            given = file_sha256(path) if exported_from else None
+            if not any_checkpoint and exported_from and given != exported_from:
+                original = original_checkpoint(netlist, log_path)
+                raise LisanError(f"{path} is not the checkpoint the log's netlist was exported from: "
+                                 f"{path.resolve()} (sha256 {given[:12]}, train step {ckpt.get('step', '?')}) "
+                                 f"against {original} (sha256 {exported_from[:12]}, train step "
+                                 f"{netlist.provenance.get('train_step', '?')}); --any-checkpoint compares anyway")
             cfg = self.actor.config
             if cfg.architecture != "spiking":
                 raise LisanError(f"{path}: a {cfg.preset} actor has no spikes to compare")
@@ -246,7 +267,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ref_path = Path(args.against)
     if not ref_path.is_file():
         raise LisanError(f"float model not found: {ref_path}")
-    reference = FloatReference(ref_path, netlist, args.any_checkpoint)
+    reference = FloatReference(ref_path, netlist, args.any_checkpoint, log_path=Path(args.log))
     report = verify(log, reference)
     out = {"log": args.log, "against": str(ref_path), "netlist_content_hash": chash, "complete_log": log.complete,
            "steps": report["steps"], "layers": report["layers"],
