@@ -1,7 +1,10 @@
 """`lisan-run --backend c`: the generated C (c_codegen.py) compiled into a shared library and run by ctypes.
 
 The library is cached under $LISAN_C_CACHE (default ~/.cache/lisan-deploy/c), one folder per netlist
-content hash and compiler (its path and `--version` line), so a netlist compiles once per compiler.
+content hash and compiler (its path and `--version` line), so a netlist compiles once per compiler. Each
+folder's build.json records the CPU, flags and source hash it was built for: where no compiler is
+installed, a cached build that matches them is used. $CC, where set, must name a compiler (never replaced
+by another).
 A build runs in a fresh temporary folder of its own and is renamed into place when complete: two
 builders never wait on each other (the second rename replaces an identical file), and a killed build
 leaves only its temporary folder, which nothing waits on.
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -43,12 +47,24 @@ def cpu_identity() -> str:
     return f"{platform.machine()} {hashlib.sha256(model.encode()).hexdigest()[:16]}"
 
 
+class NoCompiler(LisanError):
+    """No C compiler on the PATH (and none named by $CC)."""
+
+
 def find_compiler() -> str:
-    """$CC, else cc, gcc or clang on the PATH; a one-line error where none is found."""
-    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if name and shutil.which(name):
+    """$CC where it is set (a one-line error if it names no program: never another compiler in its place),
+    else cc, gcc or clang on the PATH; NoCompiler where none is found."""
+    named = os.environ.get("CC", "").strip()
+    if named:
+        found = shutil.which(named)
+        if not found:
+            raise LisanError(f"CC={named}: no such C compiler (not an executable file, nor a program on the PATH); "
+                             "unset CC to use cc, gcc or clang from the PATH")
+        return found
+    for name in ("cc", "gcc", "clang"):
+        if shutil.which(name):
             return shutil.which(name)
-    raise LisanError("--backend c needs a C compiler: none found (set CC, or install gcc or clang)")
+    raise NoCompiler("--backend c needs a C compiler: none found (set CC, or install gcc or clang)")
 
 
 def compiler_identity(cc: str) -> str:
@@ -81,15 +97,52 @@ def compile_c(code, cc: str, out: Path, extra: tuple[str, ...] = ("-shared", "-f
         shutil.rmtree(work, ignore_errors=True)
 
 
+BUILD_RECORD = "build.json"  # beside each cached library: what it was built from, for use without a compiler
+
+
+def build_record(code, cc_identity: str) -> dict:
+    return {"cpu": cpu_identity(), "flags": " ".join(CFLAGS + HOST_FLAGS),
+            "source_sha256": hashlib.sha256(code.source.encode()).hexdigest(), "compiler": cc_identity}
+
+
+def cached_build(code) -> Path | None:
+    """A cached library of this very source, flags and CPU, by whichever compiler built it (None if none):
+    what runs where no compiler is installed. Only builds that recorded what they were built from count."""
+    want = build_record(code, "")
+    for record in sorted(cache_root().glob(f"{code.content_hash[:16]}-*/{BUILD_RECORD}")):
+        lib = record.parent / "liblisan_actor.so"
+        try:
+            got = json.loads(record.read_text())
+        except (OSError, ValueError):
+            continue
+        if lib.is_file() and isinstance(got, dict) and all(got.get(k) == v for k, v in want.items() if k != "compiler"):
+            return lib
+    return None
+
+
 def shared_library(netlist: Netlist, content_hash: str, cc: str | None = None) -> Path:
-    """The compiled library of `netlist`, built once per content hash and compiler."""
-    cc = cc or find_compiler()
+    """The compiled library of `netlist`, built once per content hash and compiler; with no compiler
+    installed, a cached build of the same source and flags for this CPU."""
     code = generate_c(netlist, content_hash)
-    key = hashlib.sha256("\n".join([compiler_identity(cc), cpu_identity(), " ".join(CFLAGS + HOST_FLAGS),
+    if cc is None:
+        try:
+            cc = find_compiler()
+        except NoCompiler as exc:
+            lib = cached_build(code)
+            if lib is None:
+                raise LisanError(f"{exc}, and no cached build of this netlist for this CPU in {cache_root()}") from None
+            return lib
+    identity = compiler_identity(cc)
+    key = hashlib.sha256("\n".join([identity, cpu_identity(), " ".join(CFLAGS + HOST_FLAGS),
                                      code.source]).encode()).hexdigest()
     lib = cache_root() / f"{code.content_hash[:16]}-{key[:16]}" / "liblisan_actor.so"
     if not lib.is_file():
         compile_c(code, cc, lib)
+    record = lib.parent / BUILD_RECORD
+    if not record.is_file():  # also for a library cached before builds recorded themselves
+        from lisan_deploy.atomic import write_text_atomic
+
+        write_text_atomic(record, json.dumps(build_record(code, identity), indent=2) + "\n")
     return lib
 
 

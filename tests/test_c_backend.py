@@ -8,6 +8,7 @@ that too). The source compiles warning-free (-Wall -Wextra -pedantic -Werror) wi
 Arm embedded toolchain where installed; `lisan-run --backend c` writes the numpy backend's log.
 """
 
+import json
 import shutil
 import subprocess
 import sys
@@ -165,3 +166,34 @@ def test_lisan_export_c_writes_a_source_that_includes_its_header(tmp_path_factor
     cc = shutil.which("cc") or shutil.which("gcc")
     ok = subprocess.run([cc, *CFLAGS, "-c", "-o", str(tmp_path / "a.o"), str(src)], capture_output=True, text=True)
     assert ok.returncode == 0 and ok.stderr == "", ok.stderr
+
+
+def test_cc_naming_no_compiler_is_refused_and_no_compiler_uses_the_cached_build(tmp_path_factory, tmp_path):
+    ex = exported(tmp_path_factory)
+    empty = tmp_path / "bin"
+    empty.mkdir()  # a PATH with no compiler on it
+    cache = tmp_path / "cache"
+
+    def lisan_run(path, cc, log=None):
+        env = {"PATH": path, "HOME": str(tmp_path), "CC": cc, "LISAN_C_CACHE": str(cache)}
+        out = ["--log", str(log), "--json"] if log else ["--no-log"]
+        return subprocess.run([sys.executable, "-m", "lisan_deploy.runtime.cli", str(ex.netlist), "--env", "hopper",
+                               "--backend", "c", "--max-steps", "20", *out], capture_output=True, text=True,
+                              cwd=tmp_path, env=env)
+
+    import os
+
+    path = os.environ["PATH"]
+    line = assert_one_line_error(lisan_run(path, "/nonexistent"), "lisan-run", "CC=/nonexistent", "no such C compiler")
+    assert "unset CC" in line
+    assert not cache.exists()  # refused before anything was built
+    assert_one_line_error(lisan_run(str(empty), ""), "lisan-run", "needs a C compiler", "no cached build")
+    built = lisan_run(path, "", tmp_path / "built.mcap")  # builds into the cache, recording what it was built from
+    assert built.returncode == 0, built.stderr
+    assert len(list(cache.glob("*/build.json"))) == 1
+    cached = lisan_run(str(empty), "", tmp_path / "cached.mcap")  # no compiler at all: the cached build runs
+    assert cached.returncode == 0, cached.stderr
+    assert json.loads(cached.stdout)["episodes"] == json.loads(built.stdout)["episodes"]
+    record = next(cache.glob("*/build.json"))
+    record.write_text(record.read_text().replace('"cpu": "', '"cpu": "another '))  # built for another CPU
+    assert_one_line_error(lisan_run(str(empty), ""), "lisan-run", "needs a C compiler", "no cached build")
