@@ -31,8 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="allow another version of the netlist's environment (--env Hopper-v4 for a Hopper-v5 netlist)")
     p.add_argument("--episodes", type=count(1), default=1, help="number of episodes")
     p.add_argument("--seed", type=seed, default=0, help="seed of the first episode (then seed+1, ...)")
-    p.add_argument("--max-steps", type=count(1), default=1000,
-                   help="step cap per episode (an environment's own limit, Hopper-v5's 1000, caps it further)")
+    p.add_argument("--max-steps", type=count(1), default=None,
+                   help="step cap per episode (default: the environment's own limit, Hopper-v5's 1000, or 1000 where "
+                        "it has none; a value above that limit is capped at it, with a note)")
     p.add_argument("--backend", choices=list(BACKENDS), default="numpy",
                    help="numpy: runtime engine; onnx: the integer ONNX model through onnxruntime; c: C99 generated "
                         "from the netlist, compiled by the system C compiler (cached by content hash), run by ctypes")
@@ -103,9 +104,15 @@ def env_limit(env) -> int | None:
     return int(limit) if limit else None
 
 
-def capped_max_steps(env, env_id: str, max_steps: int) -> int:
-    """`--max-steps`, capped at the environment's own limit, saying so in one stderr line when it is."""
+DEFAULT_MAX_STEPS = 1000  # the step cap where neither --max-steps nor the environment gives one
+
+
+def capped_max_steps(env, env_id: str, max_steps: int | None) -> int:
+    """`--max-steps`, capped at the environment's own limit, saying so in one stderr line when it is; not
+    given (None), the environment's limit, or DEFAULT_MAX_STEPS where it has none."""
     limit = env_limit(env)
+    if max_steps is None:
+        return limit if limit is not None else DEFAULT_MAX_STEPS
     if limit is not None and max_steps > limit:
         print(f"lisan-run: note: --max-steps {max_steps} is above {env_id}'s own limit of {limit} steps per episode: "
               f"episodes end at {limit}", file=sys.stderr)
@@ -114,21 +121,29 @@ def capped_max_steps(env, env_id: str, max_steps: int) -> int:
 
 
 class Progress:
-    """The progress bar: over steps (episodes x the step cap) when the environment has an episode limit, a
-    terminated episode moving the bar to that episode's end so that the bar ends full; over episodes when
-    it has none (a step cap the environment never reaches would give an absurd ETA)."""
+    """The progress bar over episodes (a bar over steps would sit still through a long episode and leap at
+    each short one's end), with the current episode's step beside it, redrawn at most twice a second."""
 
-    def __init__(self, tqdm, episodes: int, steps_per_episode: int | None, disable: bool, desc: str):
-        self.per_episode = steps_per_episode
-        total, unit = (episodes * steps_per_episode, "step") if steps_per_episode else (episodes, "episode")
-        self.bar = tqdm(total=total, unit=unit, desc=desc, disable=disable, mininterval=0.5)
+    REDRAW_S = 0.5
+
+    def __init__(self, tqdm, episodes: int, disable: bool, desc: str):
+        import time
+
+        self.clock = time.monotonic
+        self.bar = tqdm(total=episodes, unit="episode", desc=desc, disable=disable, mininterval=self.REDRAW_S)
+        self.disabled = disable
+        self.steps = 0
+        self.drawn = self.clock()
 
     def step(self, n: int = 1) -> None:
-        if self.per_episode:
-            self.bar.update(n)
+        self.steps += n
+        if not self.disabled and self.steps % 20 == 0 and self.clock() - self.drawn >= self.REDRAW_S:
+            self.drawn = self.clock()
+            self.bar.set_postfix_str(f"episode step {self.steps}")  # redraws the bar
 
     def episode(self, steps: int) -> None:
-        self.bar.update(self.per_episode - steps if self.per_episode else 1)
+        self.steps = 0
+        self.bar.update(1)
 
     def close(self) -> None:
         self.bar.close()
@@ -177,8 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "max_steps": max_steps, "backend": args.backend, "toolkit_version": __version__,
                 "energy_model": model["name"], "netlist_file": path.name}
         logger = RunLogger(log_path, raw, meta, overwrite=args.force)
-    progress = Progress(tqdm, args.episodes, max_steps if env_limit(env) is not None else None,
-                        disable=args.quiet or args.json, desc=f"{env_id} {args.backend}")
+    progress = Progress(tqdm, args.episodes, disable=args.quiet or args.json, desc=f"{env_id} {args.backend}")
     # Ctrl-C sets a flag that the loop reads between steps, so it never lands inside a log write.
     import signal
 

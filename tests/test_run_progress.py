@@ -1,6 +1,6 @@
-"""`lisan-run`'s progress bar ends full when episodes terminate early; a --max-steps above the environment's
-own episode limit is capped at it, said in one stderr line; an environment without a limit gets a bar over
-episodes (a step cap it never reaches would give an absurd ETA)."""
+"""`lisan-run`'s progress bar counts episodes (short and long alike) and ends full; a --max-steps above the
+environment's own episode limit is capped at it, said in one stderr line; without --max-steps the step cap is
+the environment's own limit and nothing is said."""
 
 import json
 import re
@@ -32,8 +32,8 @@ def test_bar_ends_full_and_max_steps_above_the_limit_is_capped(tmp_path_factory)
     assert notes == ["lisan-run: note: --max-steps 10000000 is above Hopper-v5's own limit of 1000 steps per "
                      "episode: episodes end at 1000"], capped.stderr
     bar = last_bar(capped.stderr)
-    assert "2000/2000" in bar and "100%" in bar, bar  # over min(max_steps, limit), and full at the end
-    assert "10000000" not in bar and "20000000" not in bar, bar
+    assert "2/2" in bar and "100%" in bar and "episode" in bar, bar  # over episodes, and full at the end
+    assert "10000000" not in bar and "2000" not in bar, bar
 
 
 def test_a_cap_below_the_limit_says_nothing_and_fills_the_bar(tmp_path_factory):
@@ -43,34 +43,64 @@ def test_a_cap_below_the_limit_says_nothing_and_fills_the_bar(tmp_path_factory):
     assert res.returncode == 0, res.stderr
     assert "note:" not in res.stderr, res.stderr
     bar = last_bar(res.stderr)
-    assert "1200/1200" in bar and "100%" in bar, bar
+    assert "3/3" in bar and "100%" in bar, bar
 
 
-def test_without_an_episode_limit_the_bar_counts_episodes():
+def test_the_bar_counts_episodes_with_the_current_step_beside_it():
     from types import SimpleNamespace
 
     from lisan_deploy.runtime.cli import Progress, capped_max_steps, env_limit
 
     class Bar:
         def __init__(self, **kw):
-            self.kw, self.n = kw, 0
+            self.kw, self.n, self.postfix = kw, 0, None
 
         def update(self, n):
             self.n += n
+
+        def set_postfix_str(self, s):
+            self.postfix = s
 
         def close(self):
             pass
 
     unlimited = SimpleNamespace(spec=SimpleNamespace(max_episode_steps=None))
     assert env_limit(unlimited) is None and capped_max_steps(unlimited, "X-v0", 10 ** 9) == 10 ** 9
-    p = Progress(Bar, 3, None, disable=False, desc="x")
+    assert capped_max_steps(unlimited, "X-v0", None) == 1000
+    limited = SimpleNamespace(spec=SimpleNamespace(max_episode_steps=200))
+    assert capped_max_steps(limited, "Pendulum-v1", None) == 200  # not given: the limit, and no note
+    p = Progress(Bar, 3, disable=False, desc="x")
     assert p.bar.kw["total"] == 3 and p.bar.kw["unit"] == "episode"
-    for _ in range(17):
+    p.drawn = -1e9  # the redraw interval has passed
+    for _ in range(40):
         p.step()
-    p.episode(17)
-    assert p.bar.n == 1
-    q = Progress(Bar, 2, 100, disable=False, desc="x")
-    for _ in range(30):
-        q.step()
-    q.episode(30)  # terminated at step 30 of 100: the bar moves to the episode's end
-    assert q.bar.n == 100 and q.bar.kw["total"] == 200
+    assert p.bar.n == 0 and p.bar.postfix == "episode step 20"  # then not again within the redraw interval
+    p.episode(40)  # a short episode moves the bar by one episode, as a long one does
+    assert p.bar.n == 1 and p.steps == 0
+    for _ in range(1000):
+        p.step()
+    p.episode(1000)
+    assert p.bar.n == 2
+
+
+def test_max_steps_not_given_says_nothing_on_an_environment_with_a_shorter_limit(tmp_path):
+    import torch
+
+    from _lisan_run_common import run
+    from lisan_deploy.config import preset_config
+    from lisan_deploy.training.actor import build_actor
+    from lisan_deploy.training.checkpoint import actor_checkpoint, save_torch_atomic
+
+    torch.manual_seed(0)
+    actor = build_actor(preset_config("lisan", obs_dim=3, act_dim=1, act_limit=2.0, hidden=(8, 8)))
+    save_torch_atomic(actor_checkpoint(actor, "Pendulum-v1", 0, 0), tmp_path / "pendulum.pt")
+    res = run("lisan-export", tmp_path / "pendulum.pt", "--int8", "--calibration-episodes", 1, "--max-steps", 20,
+              "--no-onnx", "--quiet", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    res = run("lisan-run", tmp_path / "pendulum.int8.netlist.json", "--no-log", "--json", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "--max-steps" not in res.stderr and "note:" not in res.stderr, res.stderr
+    assert [e["length"] for e in json.loads(res.stdout)["episodes"]] == [200]  # Pendulum-v1's own limit
+    res = run("lisan-run", tmp_path / "pendulum.int8.netlist.json", "--no-log", "--max-steps", 1000, "--quiet",
+              cwd=tmp_path)
+    assert res.returncode == 0 and "--max-steps 1000 is above Pendulum-v1's own limit of 200" in res.stderr, res.stderr
