@@ -1,5 +1,8 @@
-"""Exporters: a trained float actor to a fixed-point netlist, integer ONNX and float ONNX.
-The Python API (docs/python-api.md):"""
+"""Exporters: a trained actor to the forms it deploys as, the fixed-point netlist (quantize.py,
+netlist_export.py), its integer ONNX model (onnx_int.py), the float actor as float ONNX (onnx_float.py:
+a DAN actor's only form) and as NIR (nir_export.py; nir_policy.py runs it in Norse or snnTorch), and
+dependency-free C99 from the netlist (runtime/c_codegen.py); `lisan-export` (cli.py) writes them and
+`lisan-verify` (verify.py) replays a run's log through the actor. The Python API (docs/python-api.md):"""
 
 from lisan_deploy.lazy import lazy_api
 

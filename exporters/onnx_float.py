@@ -1,4 +1,4 @@
-"""A float32 ONNX model of the float actor, for comparison with the integer model.
+"""A float32 ONNX model of the float actor: for comparison with the integer model, and a DAN actor's only export.
 
 The same equations as training/ (encoders.py, neurons.py, decoder.py; actor.py's DeepActor for DAN),
 written with ONNX float ops; it is built from the actor's parameters rather than traced, so it needs no

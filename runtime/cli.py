@@ -1,4 +1,4 @@
-"""`lisan-run`: drive a Gymnasium task with a fixed-point netlist (numpy engine or integer ONNX), log to MCAP."""
+"""`lisan-run`: drive a Gymnasium task with a fixed-point netlist (numpy engine, integer ONNX or generated C), log to MCAP."""
 
 from __future__ import annotations
 
