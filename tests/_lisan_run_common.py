@@ -1,8 +1,8 @@
-"""Shared by tests/test_run_*.py and tests/test_inspect_verify.py: one small exported actor per session,
-one closed-loop log of it, and subprocess helpers for the command-line tools.
+"""Shared by tests/test_run_*.py and tests/test_inspect_verify.py: one small exported actor per pytest
+process, one closed-loop log of it, and subprocess helpers for the command-line tools.
 
-Every artifact is built once per pytest process (cached here, in a session temporary folder), whichever
-of those files asks first.
+Every artifact is built once per pytest process (cached here, in a temporary folder of the whole run),
+whichever of those files asks first.
 """
 
 from __future__ import annotations
