@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from lisan_deploy.atomic import check_writable
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, real, run_main
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, fraction_or_percent, real, run_main
 from lisan_deploy.errors import LisanError, shorten
 from lisan_deploy.runtime.raster import unpack_layer
 
@@ -33,8 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_version(p)
     p.add_argument("log", help="MCAP log written by lisan-run")
     p.add_argument("--against", required=True, help="float model: actor checkpoint (.pt) or ONNX model (.onnx)")
-    p.add_argument("--min-spike-agreement", type=real(0.0, 1.0), default=None,
-                   help="fail (exit 1) if any layer's spike agreement is below this fraction, e.g. 0.95")
+    p.add_argument("--min-spike-agreement", type=fraction_or_percent, default=None,
+                   help="fail (exit 1) if any layer's spike agreement is below this: a fraction (0.95) or a percent "
+                        "(95 or 95%%, as the report shows it; a value above 1 is a percent)")
     p.add_argument("--max-action-error", type=real(0.0), default=None,
                    help="fail (exit 1) if the mean absolute action error exceeds this")
     p.add_argument("--any-checkpoint", action="store_true",
@@ -45,7 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", default=None, help="write a PNG: actions over time, one step's rasters, agreement")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--quiet", action="store_true",
-                   help="no report: only FAIL lines, the plot's path and errors (the exit code is unchanged)")
+                   help="no report and no progress bars: only FAIL lines, the plot's path and errors (the exit code "
+                        "is unchanged); progress bars are drawn on stderr only where it is a terminal")
     return p
 
 
@@ -85,7 +87,8 @@ def original_checkpoint(netlist, log_path: Path | None) -> str:
 
 
 class FloatReference:
-    """obs (B, obs_dim) -> (action (B, A), [spikes (T, B, N) per layer])."""
+    """obs (B, obs_dim) -> (action (B, A), [spikes (T, B, N) per layer]). `kind` names what it is, for the
+    report's columns: "float" or "bit-true" (a checkpoint, float or fixed-point), "integer ONNX" or "ONNX"."""
 
     def __init__(self, path: Path, netlist, any_checkpoint: bool = False, log_path: Path | None = None):
         self.path = path
@@ -102,6 +105,9 @@ class FloatReference:
                 raise LisanError(f"{path}: the ONNX model needs outputs {', '.join(self.outputs)}")
             check_onnx_sizes(path, self.session, netlist)
             self.actor = self.fixed_point = None
+            integer = "action_int" in names or \
+                self.session.get_modelmeta().custom_metadata_map.get("format") == "lisan-integer-onnx"
+            self.kind = "integer ONNX" if integer else "ONNX"
         else:
             from lisan_deploy.training.checkpoint import checkpoint_fixed_point, load_actor
 
@@ -110,6 +116,7 @@ class FloatReference:
             self.actor, ckpt = load_actor(path)
             # A fixed-point checkpoint is compared as what it was trained as: its bit-true forward.
             self.fixed_point = checkpoint_fixed_point(ckpt, path)
+            self.kind = "float" if self.fixed_point is None else "bit-true"
             exported_from = netlist.provenance.get("checkpoint_sha256")
             given = file_sha256(path) if exported_from else None
             if not any_checkpoint and exported_from and given != exported_from:
@@ -148,7 +155,9 @@ class FloatReference:
         return lambda o: self(o[None])[0][0]
 
 
-def verify(log, reference: FloatReference, chunk: int = 512) -> dict:
+def verify(log, reference: FloatReference, chunk: int = 512, progress=None) -> dict:
+    """Replays the log's observations through the reference, `chunk` at a time; `progress(n)` is called
+    with the number of steps of each chunk done."""
     steps, spikes = log.topic("/step"), log.topic("/spikes")
     n = min(len(steps), len(spikes))
     if n == 0:
@@ -172,6 +181,8 @@ def verify(log, reference: FloatReference, chunk: int = 512) -> dict:
             agree[name] += (logged == f).mean(axis=2).sum(axis=1)
             rate_int[name] += logged.mean() * (stop - start)
             rate_float[name] += f.mean() * (stop - start)
+        if progress is not None:
+            progress(stop - start)
     float_actions = np.concatenate(float_actions)
     err = np.abs(float_actions - logged_action)
     layers = [{"layer": name, "agreement": float(agree[name].sum() / (n * T)),
@@ -248,6 +259,16 @@ def plot_report(report: dict, log, path: str, reference: "FloatReference", min_a
     save_figure(fig, path, dpi=110)
 
 
+def progress_bars(quiet: bool):
+    """tqdm with this command's settings: on stderr, drawn only where it is a terminal, never with --quiet or
+    --json."""
+    from functools import partial
+
+    from tqdm import tqdm
+
+    return partial(tqdm, file=sys.stderr, disable=True if quiet else None, mininterval=0.5, leave=False)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.plot:
@@ -255,7 +276,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from lisan_deploy.netlist import Netlist
     from lisan_deploy.runtime.mcap_read import read_run_log
 
-    log = read_run_log(args.log)
+    bars = progress_bars(args.quiet or args.json)
+    log_path = Path(args.log)
+    with bars(total=log_path.stat().st_size if log_path.is_file() else 0, unit="B", unit_scale=True,
+              desc="reading the log") as bar:
+        log = read_run_log(args.log, progress=lambda offset: bar.update(offset - bar.n))
     log.require_lisan()
     if not log.complete:  # the report stands on what was recovered; the exit code is that of the checks
         print(f"lisan-verify: warning: {log.truncated_note()}", file=sys.stderr)
@@ -268,8 +293,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not ref_path.is_file():
         raise LisanError(f"float model not found: {ref_path}")
     reference = FloatReference(ref_path, netlist, args.any_checkpoint, log_path=Path(args.log))
-    report = verify(log, reference)
-    out = {"log": args.log, "against": str(ref_path), "netlist_content_hash": chash, "complete_log": log.complete,
+    steps = min(len(log.topic("/step")), len(log.topic("/spikes")))
+    with bars(total=steps, unit="step", desc=f"replaying through {ref_path.name}") as bar:
+        report = verify(log, reference, progress=bar.update)
+    out = {"log": args.log, "against": str(ref_path), "reference": reference.kind, "netlist_content_hash": chash,
+           "complete_log": log.complete,
            "steps": report["steps"], "layers": report["layers"],
            "action_error_mean": report["action_error_mean"], "action_error_max": report["action_error_max"]}
     if args.closed_loop:
@@ -279,7 +307,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         seeds = [e["seed"] for e in episodes]
         max_steps = int(log.run_metadata.get("max_steps", 1000))
         env_id = log.run_metadata.get("env_id", netlist.provenance["env_id"])
-        float_returns = episode_returns(reference.policy(), env_id, seeds, max_steps)
+        with bars(total=len(seeds), unit="episode", desc=f"closed loop, {ref_path.name}") as bar:
+            float_returns = episode_returns(reference.policy(), env_id, seeds, max_steps,
+                                            on_episode=lambda *_: bar.update(1))
         out["closed_loop"] = [{"seed": s, "logged_return": e["return"], "float_return": float(r)}
                               for s, e, r in zip(seeds, episodes, float_returns)]
         if episodes:
@@ -289,7 +319,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     failures = []
     worst = min(out["layers"], key=lambda r: r["agreement"])
     if args.min_spike_agreement is not None and worst["agreement"] < args.min_spike_agreement:
-        failures.append(f"spike agreement of {worst['layer']} {worst['agreement']:.4f} < {args.min_spike_agreement}")
+        failures.append(f"spike agreement of {worst['layer']} {worst['agreement']:.4f} ({100 * worst['agreement']:.2f} %) "
+                        f"< {args.min_spike_agreement:g} ({100 * args.min_spike_agreement:g} %)")
     if args.max_action_error is not None and out["action_error_mean"] > args.max_action_error:
         failures.append(f"mean action error {out['action_error_mean']:.4f} > {args.max_action_error}")
     out["failures"] = failures
@@ -300,18 +331,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"FAIL: {f}")
     else:
         print(f"{args.log}: {out['steps']} steps against {ref_path.name} (netlist {chash[:19]})")
-        print(f"{'layer':<10}{'agreement':>11}{'rate int':>10}{'rate float':>11}   per timestep")
+        # The columns are named after what they compare: the log's spikes (the deployed netlist's) and the
+        # reference's, a float or bit-true actor or an ONNX model.
+        ref_col = f"rate {reference.kind}"
+        w = max(11, len(ref_col) + 2)
+        print(f"{'layer':<10}{'agreement':>11}{'rate log':>10}{ref_col:>{w}}   per timestep")
         for r in out["layers"]:
             per_t = " ".join(f"{100 * a:.2f}" for a in r["agreement_per_timestep"])
-            print(f"{r['layer']:<10}{100 * r['agreement']:>10.2f}%{r['rate_int']:>10.4f}{r['rate_float']:>11.4f}   {per_t}")
+            print(f"{r['layer']:<10}{100 * r['agreement']:>10.2f}%{r['rate_int']:>10.4f}{r['rate_float']:>{w}.4f}   {per_t}")
         print(f"action error: mean {out['action_error_mean']:.5f}, max {out['action_error_max']:.5f}")
         for c in out.get("closed_loop", []):
-            print(f"seed {c['seed']}: logged (fixed point) return {c['logged_return']:.1f}, float return {c['float_return']:.1f}")
+            print(f"seed {c['seed']}: logged (fixed point) return {c['logged_return']:.1f}, {reference.kind} return "
+                  f"{c['float_return']:.1f}")
         if "closed_loop_statistics" in out:
             from lisan_deploy.stats import format_comparison
 
-            print(format_comparison(out["closed_loop_statistics"], "fixed point",
-                                    "bit-true" if reference.fixed_point is not None else "float"))
+            print(format_comparison(out["closed_loop_statistics"], "fixed point", reference.kind))
         for f in failures:
             print(f"FAIL: {f}")
     if args.plot:

@@ -191,6 +191,27 @@ def real(minimum: float | None = None, maximum: float | None = None, exclusive_m
     return parse
 
 
+def fraction_or_percent(text: str) -> float:
+    """An argparse type: a share as a fraction in [0, 1] ("0.95") or a percent ("95", "95%"): a value above 1,
+    or one written with %, is a percent. Returns the fraction."""
+    raw = text.strip()
+    percent = raw.endswith("%")
+    try:
+        value = float(raw.removesuffix("%").strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction (0.95) or a percent (95 or 95%), got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a fraction in [0, 1] or a percent in [0, 100], got {text!r}")
+    if percent or value > 1:
+        if value > 100:
+            raise argparse.ArgumentTypeError(f"a percent is at most 100, got {text!r}")
+        value /= 100
+    return value
+
+
+fraction_or_percent.__name__ = "share"
+
+
 def parse_seeds(value) -> list[int]:
     """`"0-9"`, `"0,3,5"`, an int or a list of ints: distinct non-negative seeds, in order."""
     if isinstance(value, int) and not isinstance(value, bool):

@@ -26,13 +26,20 @@ def run_episode(policy: Callable, env, seed: int, max_steps: int,
     return total, steps
 
 
-def episode_returns(policy: Callable, env_id: str, seeds, max_steps: int = 1000) -> np.ndarray:
-    """Returns of one episode per seed in a fresh environment."""
+def episode_returns(policy: Callable, env_id: str, seeds, max_steps: int = 1000,
+                    on_episode: Callable[[float, int], None] | None = None) -> np.ndarray:
+    """Returns of one episode per seed in a fresh environment; `on_episode(return, length)` after each."""
     from .envs import make_env
 
     env = make_env(env_id)
+    returns = []
     try:
-        return np.asarray([run_episode(policy, env, s, max_steps)[0] for s in seeds])
+        for s in seeds:
+            ret, length = run_episode(policy, env, s, max_steps)
+            returns.append(ret)
+            if on_episode is not None:
+                on_episode(ret, length)
+        return np.asarray(returns)
     finally:
         env.close()
 

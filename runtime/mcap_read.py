@@ -103,7 +103,9 @@ class RunLog:
         return doc, actual
 
 
-def read_run_log(path: str | Path) -> RunLog:
+def read_run_log(path: str | Path, progress=None) -> RunLog:
+    """The log at `path`, read to its end or to its first incomplete record; `progress(offset)` is called
+    with the file offset reached after each chunk."""
     from mcap.exceptions import McapError
     from mcap.reader import breakup_chunk
     from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
@@ -154,6 +156,8 @@ def read_run_log(path: str | Path) -> RunLog:
                     log.compression.add(rec.compression or "none")
                     for inner in breakup_chunk(rec, validate_crc=True):
                         handle(inner)
+                    if progress is not None:
+                        progress(f.tell())
                 elif isinstance(rec, Footer):
                     log.complete = True
                 else:

@@ -79,7 +79,7 @@ def results(tmp_path_factory):
         "export obs garbage": ("lisan-export", ckpt, "--int8", "--calibration-episodes", 0,
                                "--calibration-obs", d / "garbage.npy", "--out-dir", d),
         "export nan stats": ("lisan-export", d / "nan-stats.pt", "--int8", "--out-dir", d),
-        "verify fraction": ("lisan-verify", log, "--against", ckpt, "--min-spike-agreement", 1.5),
+        "verify fraction": ("lisan-verify", log, "--against", ckpt, "--min-spike-agreement", 150),
         "verify onnx sizes": ("lisan-verify", log, "--against", d / "small.float.onnx"),
         "energy rate": ("lisan-energy", net, "--control-rate", 0),
         "inspect plot folder": ("lisan-inspect", log, "--plot", d / "a-folder"),
@@ -94,7 +94,7 @@ ARGPARSE = {
     "train steps": ("lisan-train", "--steps", "at least 1"),
     "run seed": ("lisan-run", "--seed", "[0, 2^63)"),
     "export max-steps": ("lisan-export", "--max-steps", "at least 1"),
-    "verify fraction": ("lisan-verify", "--min-spike-agreement", "at most 1"),
+    "verify fraction": ("lisan-verify", "--min-spike-agreement", "a percent is at most 100"),
     "energy rate": ("lisan-energy", "--control-rate", "above 0"),
 }
 ONE_LINE = {
