@@ -135,3 +135,19 @@ def test_the_build_key_covers_source_and_toolchain():
     assert key != build_key(b"source 2", tools)
     for field in ("compiler", "torch", "python"):
         assert key != build_key(b"source", dict(tools, **{field: tools[field] + "x"})), field
+
+
+def test_a_build_under_a_progress_bar_says_so_on_lines_of_its_own_and_says_when_it_is_done(tmp_path):
+    """The first build happens under lisan-train's progress bar: the message is not glued to the bar, and a
+    line says when the build is done and how long it took."""
+    driver = DRIVER.replace("print(\"loaded\"", "from tqdm import tqdm\nbar = tqdm(total=10, file=sys.stderr)\n"
+                                                "bar.update(3)\nprint(\"loaded\"") + "bar.close()\n"
+    res = subprocess.run([sys.executable, "-c", driver, str(tiny_source(tmp_path, 5))],
+                         env=environment(tmp_path / "cache"), capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.split() == ["loaded", "5"], res.stderr
+    lines = [line.split("\r")[-1].rstrip() for line in res.stderr.split("\n")]  # what a terminal shows per line
+    building = [i for i, line in enumerate(lines) if "building the native spiking kernel" in line]
+    assert len(building) == 1, res.stderr
+    assert lines[building[0]].startswith("lisan-deploy: building"), lines[building[0]]  # not after a bar
+    done = [line for line in lines[building[0] + 1:] if line.startswith("lisan-deploy: native spiking kernel built")]
+    assert len(done) == 1 and done[0].endswith(" s") and "done in " in done[0], res.stderr

@@ -144,8 +144,14 @@ def load_extension(source: Path | None = None, name: str = NAME, cflags=CFLAGS):
             return _import_extension(name, library)
         for stale in root.glob(f"{final.name}.tmp-*"):  # left by a killed builder (we hold the lock)
             shutil.rmtree(stale, ignore_errors=True)
-        print("lisan-deploy: building the native spiking kernel (once per source and toolchain) ...",
-              file=sys.stderr, flush=True)
+        # tqdm.write: on a line of its own above any progress bar being drawn (and the bar redrawn below it)
+        import time
+
+        from tqdm import tqdm
+
+        tqdm.write("lisan-deploy: building the native spiking kernel (once per source and toolchain, about a minute)",
+                   file=sys.stderr)
+        started = time.monotonic()
         private = root / f"{final.name}.tmp-{os.getpid()}"
         private.mkdir()
         try:
@@ -155,6 +161,8 @@ def load_extension(source: Path | None = None, name: str = NAME, cflags=CFLAGS):
             if final.exists():  # an empty or foreign leftover at the final name
                 shutil.rmtree(final)
             os.rename(private, final)
+            tqdm.write(f"lisan-deploy: native spiking kernel built: done in {time.monotonic() - started:.0f} s",
+                       file=sys.stderr)
         finally:
             shutil.rmtree(private, ignore_errors=True)
     return module
