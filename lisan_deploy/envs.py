@@ -24,13 +24,44 @@ def resolve_env_id(name: str) -> str:
     raise LisanError(f"unknown environment {name!r}: use one of {choices} or a Gymnasium id such as Hopper-v5")
 
 
-def make_env(name: str, seed: int | None = None, max_episode_steps: int | None = None):
-    """Create the environment; with `seed`, its first reset and its action space are seeded."""
+# Gymnasium's HalfCheetah-v5 model sets `settotalmass`, which MuJoCo's compiler reports as deprecated on every
+# compile: a warning about Gymnasium's XML that a user cannot act on, printed by every HalfCheetah command. It
+# is dropped while an environment is made; every other MuJoCo warning is reported as MuJoCo itself does.
+SILENCED_MUJOCO_WARNING = "compiler attribute 'settotalmass' is deprecated"
+
+
+def _mujoco_warning(message: str) -> None:
+    import sys
+
+    if message.startswith(SILENCED_MUJOCO_WARNING):
+        return
+    import mujoco
+
+    mujoco.mju_writeLog("WARNING", message)  # MuJoCo's default handler: its log file, then stderr
+    print(f"WARNING: {message}\n", file=sys.stderr, flush=True)
+
+
+def _make(env_id: str, **kwargs):
     import gymnasium as gym
 
+    try:
+        import mujoco
+    except ImportError:  # a Gymnasium task without MuJoCo
+        return gym.make(env_id, **kwargs)
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(_mujoco_warning)
+    try:
+        return gym.make(env_id, **kwargs)
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+def make_env(name: str, seed: int | None = None, max_episode_steps: int | None = None):
+    """Create the environment; with `seed`, its first reset and its action space are seeded. MuJoCo's warning
+    that HalfCheetah's model uses the deprecated `settotalmass` is silenced (SILENCED_MUJOCO_WARNING)."""
     env_id = resolve_env_id(name)
     kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
-    env = gym.make(env_id, **kwargs)
+    env = _make(env_id, **kwargs)
     if seed is not None:
         env.reset(seed=seed)
         env.action_space.seed(seed)

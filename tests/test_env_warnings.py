@@ -1,0 +1,44 @@
+"""MuJoCo's warning that Gymnasium's HalfCheetah model uses the deprecated `settotalmass` is not printed by
+the commands (lisan_deploy/envs.py silences exactly it where an environment is made); other MuJoCo warnings
+still are."""
+
+import pytest
+
+from _lisan_run_common import run
+
+
+def test_a_halfcheetah_command_prints_no_settotalmass_warning(tmp_path):
+    import torch
+
+    from lisan_deploy.config import preset_config
+    from lisan_deploy.training.actor import build_actor
+    from lisan_deploy.training.checkpoint import actor_checkpoint, save_torch_atomic
+
+    torch.manual_seed(0)
+    actor = build_actor(preset_config("lisan", obs_dim=17, act_dim=6, act_limit=1.0, hidden=(8, 8)))
+    save_torch_atomic(actor_checkpoint(actor, "HalfCheetah-v5", 0, 0), tmp_path / "cheetah.pt")
+    res = run("lisan-export", tmp_path / "cheetah.pt", "--int8", "--calibration-episodes", 1, "--max-steps", 10,
+              "--no-onnx", "--quiet", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "settotalmass" not in res.stderr and "WARNING" not in res.stderr, res.stderr
+    res = run("lisan-run", tmp_path / "cheetah.int8.netlist.json", "--max-steps", 5, "--no-log", "--quiet",
+              cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert res.stderr.strip() == "", res.stderr
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+def test_other_mujoco_warnings_are_still_reported(capsys, tmp_path, monkeypatch):
+    pytest.importorskip("mujoco")
+    from lisan_deploy.envs import _mujoco_warning, make_env
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo's log file is written in the working folder
+    _mujoco_warning("compiler attribute 'settotalmass' is deprecated and will be removed in a future release")
+    assert capsys.readouterr().err == ""
+    _mujoco_warning("Nan, Inf or huge value in QACC at DOF 0")
+    assert capsys.readouterr().err == "WARNING: Nan, Inf or huge value in QACC at DOF 0\n\n"
+    assert "Nan, Inf or huge value" in (tmp_path / "MUJOCO_LOG.TXT").read_text()
+    import mujoco
+
+    make_env("HalfCheetah-v5").close()
+    assert mujoco.get_mju_user_warning() is None  # MuJoCo's own handler again once the environment is made
