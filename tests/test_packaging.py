@@ -25,6 +25,10 @@ MAPPING = {"lisan_deploy": "lisan_deploy", "training": "lisan_deploy/training",
 def source_copy(dest: Path) -> Path:
     if shutil.which("git") is None or not (ROOT / ".git").exists():
         pytest.skip("needs the git checkout")
+    import setuptools
+
+    if int(setuptools.__version__.split(".")[0]) < 77:  # pyproject.toml's build-system requirement
+        pytest.skip(f"builds with this environment's setuptools, {setuptools.__version__}: pyproject.toml needs >= 77")
     listed = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
                             check=True, capture_output=True).stdout.decode()
     for name in filter(None, listed.split("\0")):
