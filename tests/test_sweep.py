@@ -180,6 +180,20 @@ def test_sigterm_ends_a_sweep_as_ctrl_c_does(tmp_path):
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted; start it again" in err, err
+    states = {d.name: read_status(d)["state"] for d in (sweep_dir / "Pendulum-v1").glob("*/s*")}
+    assert "interrupted" in states.values() and "running" not in states.values(), states  # none left "running"
+
+
+def test_trials_still_running_when_the_sweep_stops_are_marked_interrupted(tmp_path):
+    from lisan_deploy.training.sweep import Task, Trial, write_status
+    from lisan_deploy.training.sweep_cli import mark_interrupted
+
+    tasks = [Task((Trial("Pendulum-v1", p, 0, (), ()),), False) for p in ("dan", "lisan", "popsan")]
+    for t, state in zip(tasks, ("running", "done", "pending")):
+        write_status(tmp_path / t.name, state=state, step=100, total=400)
+    mark_interrupted(tmp_path, tasks)
+    assert [read_status(tmp_path / t.name)["state"] for t in tasks] == ["interrupted", "done", "pending"]
+    assert read_status(tmp_path / tasks[0].name)["step"] == 100  # the rest of the status kept
 
 
 def test_time_left_is_the_steps_left_at_the_running_trials_median_rate():
@@ -195,13 +209,20 @@ def test_time_left_is_the_steps_left_at_the_running_trials_median_rate():
     totals = {t.name: 300_000 for t in tasks}
     # Left: 200k + 50k + 300k + 240k = 790k steps at 200 steps/s (median of the running 100 and 300), 2 at a time.
     line = time_left(tasks, statuses, totals, at_a_time=2)
-    assert line == f"790,000 steps left in 4 trials: about {790_000 / 200 / 2 / 3600:.1f} h at 200 steps/s a trial, " \
-                   "2 at a time (an estimate)"
+    assert line == f"790,000 steps left in 4 trials: about {round(790_000 / 200 / 2 / 60)} min at 200 steps/s a " \
+                   "trial, 2 at a time (an estimate)"  # below an hour: minutes (33), not "0.5 h"
     # More slots than trials left: the trials left; nothing running: every measured trial's rate (the failed one's 50).
     assert time_left(tasks[3:], statuses[3:], totals, at_a_time=8) == (
         f"540,000 steps left in 2 trials: about {540_000 / 50 / 2 / 3600:.1f} h at 50 steps/s a trial, 2 at a time "
         "(an estimate)")
     assert time_left(tasks[:1], statuses[:1], totals, at_a_time=2) is None  # nothing left
+    # A trial's first seconds (random-action warm-up) are no rate: nothing is estimated before a measured one.
+    early = [{"state": "running", "step": 2_000, "steps_per_s": 1500.0, "elapsed_s": 1.3}, {"state": "pending"}]
+    assert time_left(tasks[1:3], early, totals, at_a_time=2) is None
+    early[0]["elapsed_s"] = 45.0
+    assert time_left(tasks[1:3], early, totals, at_a_time=2).startswith("598,000 steps left in 2 trials: about 3 min")
+    fast = [{"state": "running", "step": 299_990, "steps_per_s": 500.0, "elapsed_s": 600.0}]
+    assert "about 1 min" in time_left(tasks[1:2], fast, totals, at_a_time=1)  # never "about 0.0 h"
 
 
 def test_a_trial_killed_after_its_last_evaluation_is_done_with_its_curves_figures(tmp_path):

@@ -18,9 +18,10 @@ seeds together in one process (lisan-train --seeds; see group.py) instead of one
 
 Each trial is one lisan-train run directory, SWEEP/<env>/<model>/s<seed>, where <model> is the preset
 followed by its axis values (`popsan,coding=pop-poisson`); the trial's `status.json` says where it
-is (pending, running, done, failed) and is rewritten atomically as it trains. The sweep directory's
-`sweep.json` holds the grid and its trials, so that a sweep started again in the same directory
-continues it: finished trials are skipped, interrupted ones resume from their resume.pt.
+is (pending, running, done, failed, or interrupted: stopped by Ctrl-C or SIGTERM) and is rewritten
+atomically as it trains. The sweep directory's `sweep.json` holds the grid and its trials, so that a
+sweep started again in the same directory continues it: finished trials are skipped, interrupted ones
+resume from their resume.pt.
 """
 
 from __future__ import annotations
@@ -326,7 +327,8 @@ class StatusWriter:
         write_status(self.run_dir, state=state, step=trainer.step, total=trainer.run.loop.total_steps,
                      last=history[-1]["eval_return"] if history else None,
                      best=max(h["eval_return"] for h in history) if history else None,
-                     steps_per_s=round(rate, 1), started_at=self.start_step, **extra)
+                     steps_per_s=round(rate, 1), started_at=self.start_step,
+                     elapsed_s=round(time.perf_counter() - self.started, 1), **extra)
 
 
 def history_of(trainer) -> list[dict]:
@@ -379,6 +381,10 @@ def run_task(task_dict: dict, run_dir: str) -> dict:
     trainer.observer = status
     status.write(trainer, "running")
     if trainer.step < trainer.run.loop.total_steps:
-        trainer.train(progress=False)
+        try:
+            trainer.train(progress=False)
+        except KeyboardInterrupt:  # Ctrl-C reaches the workers too: the trial is not running any more
+            status.write(trainer, "interrupted")
+            raise
     status.write(trainer, "done")
     return read_status(run_dir)

@@ -128,19 +128,38 @@ def progress_table(trials: list[Task], sweep_dir: Path, totals: dict[str, int] |
     return "\n".join(lines)
 
 
+RATE_AFTER_S = 30.0  # a trial's steps/s counts for the estimate once it has trained this long
+
+
+def measured_rate(status: dict) -> float | None:
+    """A status's steps/s where it is a measurement: steps trained, for RATE_AFTER_S at least (a trial's
+    first seconds, its random-action warm-up without updates, are no guide to the rest)."""
+    rate = status.get("steps_per_s")
+    if not rate:
+        return None
+    elapsed = status.get("elapsed_s")
+    return rate if elapsed is None or elapsed >= RATE_AFTER_S or status["state"] == "done" else None
+
+
+def duration(seconds: float) -> str:
+    """`2.3 h` from an hour on, `25 min` below it (at least `1 min`)."""
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{max(1, round(seconds / 60))} min"
+
+
 def time_left(trials: list[Task], statuses: list[dict], totals: dict[str, int], at_a_time: int) -> str | None:
-    """`N steps left in M trials, about H h ...`: the steps left at the running trials' median rate
-    (every measured trial's where none runs), `at_a_time` trials at once. None with nothing measured."""
+    """`N steps left in M trials, about 2.3 h (or 25 min) ...`: the steps left at the running trials' median
+    measured rate (every measured trial's where none runs), `at_a_time` trials at once. None with nothing
+    measured yet."""
     left = [totals[t.name] - (s.get("step") or 0) for t, s in zip(trials, statuses)
             if s["state"] != "done" and t.name in totals]
     left = [steps for steps in left if steps > 0]
-    running = [s["steps_per_s"] for s in statuses if s["state"] == "running" and s.get("steps_per_s")]
-    rates = running or [s["steps_per_s"] for s in statuses if s.get("steps_per_s")]
+    running = [r for s in statuses if s["state"] == "running" and (r := measured_rate(s))]
+    rates = running or [r for s in statuses if (r := measured_rate(s))]
     if not left or not rates:
         return None
     rate, parallel = statistics.median(rates), min(at_a_time, len(left))
-    hours = sum(left) / rate / parallel / 3600
-    return (f"{sum(left):,} steps left in {len(left)} trial{'s' * (len(left) > 1)}: about {hours:.1f} h at "
+    seconds = sum(left) / rate / parallel
+    return (f"{sum(left):,} steps left in {len(left)} trial{'s' * (len(left) > 1)}: about {duration(seconds)} at "
             f"{rate:.0f} steps/s a trial, {parallel} at a time (an estimate)")
 
 
@@ -229,6 +248,18 @@ def failure_line(exc: BaseException) -> str:
     return shorten(f"{type(cause).__name__}: {text}", 200)
 
 
+def mark_interrupted(sweep_dir: Path, tasks: list[Task]) -> None:
+    """Every trial still `running` once the sweep is stopped (Ctrl-C, SIGTERM) is `interrupted`: its workers
+    are gone, and the next lisan-sweep resumes it from its resume.pt."""
+    for t in tasks:
+        status = read_status(sweep_dir / t.name)
+        if status["state"] == "running":
+            try:
+                write_status(sweep_dir / t.name, **dict(status, state="interrupted"))
+            except (OSError, LisanError):
+                pass
+
+
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
@@ -264,7 +295,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         at_a_time = max(1, int(ray.cluster_resources().get("CPU", 1) // args.cpus_per_trial))
         for t in pending:  # an earlier sweep's failed or cut trial: pending again until it starts
             status = read_status(sweep_dir / t.name)
-            if status["state"] in ("failed", "running"):  # running: a driver that died left it
+            if status["state"] in ("failed", "running", "interrupted"):  # running: a driver that died left it
                 try:
                     write_status(sweep_dir / t.name, **dict(status, state="pending"))
                 except (OSError, LisanError):
@@ -287,6 +318,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 display.show(lambda: progress_table(trials, sweep_dir, totals, at_a_time), force=bool(done))
         except KeyboardInterrupt:
             ray.shutdown()
+            mark_interrupted(sweep_dir, pending)
             print(f"lisan-sweep: interrupted; start it again (lisan-sweep {sweep_dir}) to resume", file=sys.stderr)
             return 130
         ray.shutdown()
