@@ -183,3 +183,39 @@ def test_finished_only_leaves_out_trials_not_done(tmp_path):
     (tmp_path / "hopper/lisan/status.json").write_text(json.dumps({"state": "done"}))  # batched: the group's
     (tmp_path / "hopper/lisan/s1/status.json").unlink()
     assert [len(g.curves) for g in read_sweep(tmp_path, finished_only=True)[0]] == [2, 1]
+
+
+def make_group(root, preset, env, total, curves):
+    """A lisan-train --seeds folder as training/group.py writes it: group.json and s<seed>/ run folders."""
+    run = {"actor": {"preset": preset, "coding": "pop-det"}, "td3": {}, "loop": {"env": env, "total_steps": total},
+           "recipe": "paper"}
+    root.mkdir(parents=True)
+    (root / "group.json").write_text(json.dumps({"format": "lisan-train-group", "version": 1,
+                                                 "seeds": sorted(curves), "run": run, "resume_step": None}))
+    for seed, points in curves.items():
+        d = root / f"s{seed}"
+        d.mkdir()
+        (d / "run.json").write_text(json.dumps(dict(run, loop=dict(run["loop"], seed=seed))))
+        if points is not None:
+            (d / "curve.csv").write_text(HEADER + "".join(f"{s},0,{r},0,0,0,0,,\n" for s, r in points))
+
+
+def test_lisan_report_reads_a_seed_group_as_one_models_seeds(tmp_path):
+    group = tmp_path / "lisan-hopper-3"
+    make_group(group, "lisan", "hopper", 30000, {0: CURVES[("lisan", "hopper", 0)], 1: CURVES[("lisan", "hopper", 1)],
+                                                 2: [(10000, 50.0)]})
+    out = subprocess.run([sys.executable, "-m", "lisan_deploy.report.cli", str(group), "--out", str(tmp_path / "r")],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    rows = list(csv.DictReader(io.StringIO((tmp_path / "r" / "table2.csv").read_text())))
+    assert [(r["model"], r["env"], r["seeds"]) for r in rows] == [("lisan", "hopper", "3")]
+    assert rows[0]["common_steps_until"] == "10000" and rows[0]["paper"] == "3781"
+    for name in ("table2.md", "curves.png", "neurons.png"):
+        assert (tmp_path / "r" / name).stat().st_size > 0, name
+    groups, left_out = read_sweep(group, finished_only=True)  # seed 2 has reached 10k of 30k
+    assert [c.seed for c in groups[0].curves] == [0, 1] and left_out == ["s2"]
+    assert groups[0].coding == "pop-det"
+    (group / "group.json").write_text("{")
+    bad = subprocess.run([sys.executable, "-m", "lisan_deploy.report.cli", str(group)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "not a readable lisan-train seed group" in bad.stderr, bad.stderr
+    assert bad.stderr.count("\n") == 1

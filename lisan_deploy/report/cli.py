@@ -27,10 +27,12 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=examples("lisan-report runs/table2                  # into runs/table2/report/",
                         "lisan-report runs/table2 --out docs/table2",
                         "lisan-report runs/table2 --finished      # a running sweep: finished trials only",
+                        "lisan-report runs/lisan-hopper-10        # a lisan-train --seeds group: one model, its seeds",
                         "lisan-report --neurons fig2.png           # Fig. 2 alone: no sweep needed"),
         formatter_class=HelpFormatter)
     add_version(p)
-    p.add_argument("sweep_dir", nargs="?", help="a lisan-sweep directory")
+    p.add_argument("sweep_dir", nargs="?", help="a lisan-sweep directory, or a lisan-train --seeds group folder "
+                                                 "(group.json and s<seed>/ run folders: one model's seeds)")
     p.add_argument("--out", default=None, help="folder for the report (default SWEEP_DIR/report)")
     p.add_argument("--neurons", metavar="PNG", default=None, help="write Fig. 2 to PNG (with or without a sweep)")
     p.add_argument("--force", action="store_true", help="replace report files in an --out folder made by hand")

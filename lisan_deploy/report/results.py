@@ -1,5 +1,8 @@
 """A sweep's learning curves, grouped by model and environment, and Table 2 as the paper defines it.
 
+A `lisan-train --seeds` group folder (group.json and one run folder s<seed>/ per seed) reads as a sweep
+of one model: its seeds.
+
 Table 2 of the LISAN paper: for each model and environment, the maximum over evaluations of the
 evaluation return averaged over seeds. Each evaluation is the mean return of 10 deterministic
 episodes (lisan-train's curve.csv). The average over seeds is taken at the steps every seed has
@@ -110,20 +113,53 @@ def trial_finished(sweep_dir: Path, name: str) -> bool:
     return False
 
 
+GROUP_FILE = "group.json"  # training/group.py's: a `lisan-train --seeds` folder
+
+
+def read_group(group_dir: Path, finished_only: bool = False) -> tuple[list[Group], list[str]]:
+    """A `lisan-train --seeds` group folder (group.json, one run folder s<seed>/ per seed) as one model's
+    seeds: [its Group] (none if no seed has an evaluation) and the seeds left out, as read_sweep."""
+    path = group_dir / GROUP_FILE
+    try:
+        meta = json.loads(path.read_text())
+        seeds = [int(seed) for seed in meta["seeds"]]
+        run = meta["run"]
+        preset, env, total = str(run["actor"]["preset"]), str(run["loop"]["env"]), int(run["loop"]["total_steps"])
+        recipe = str(run.get("recipe") or "paper")
+    except (OSError, ValueError, KeyError, TypeError):
+        raise LisanError(f"{path}: not a readable lisan-train seed group") from None
+    model = preset if recipe == "paper" else f"{preset},recipe={recipe}"
+    group = Group(model, env, preset, {} if recipe == "paper" else {"recipe": recipe}, [],
+                  run_coding(group_dir / f"s{seeds[0]}") if seeds else None)
+    missing = []
+    for seed in seeds:
+        curve_path = group_dir / f"s{seed}" / "curve.csv"
+        curve = read_curve(curve_path, seed) if curve_path.exists() else None
+        if curve is None or (finished_only and int(curve.steps[-1]) < total):
+            missing.append(f"s{seed}")
+            continue
+        group.curves.append(curve)
+    return ([group] if group.curves else []), missing
+
+
 def read_sweep(sweep_dir: str | Path, finished_only: bool = False) -> tuple[list[Group], list[str]]:
     """The sweep's groups (in the grid's order) and the trials left out: those with no evaluation yet,
-    and with `finished_only` those not finished."""
+    and with `finished_only` those not finished. A `lisan-train --seeds` group folder (group.json) reads as
+    a sweep of one model (read_group)."""
     sweep_dir = Path(sweep_dir)
     if not sweep_dir.exists():
         raise LisanError(f"no such folder: {sweep_dir}")
     if not sweep_dir.is_dir():
         raise LisanError(f"{sweep_dir} is a file: give the sweep's folder (the one lisan-sweep wrote, holding sweep.json)")
     path = sweep_dir / "sweep.json"
+    if not path.exists() and (sweep_dir / GROUP_FILE).exists():
+        return read_group(sweep_dir, finished_only)
     try:
         sweep = json.loads(path.read_text())
         trials = sweep["trials"] if sweep.get("format") == "lisan-sweep" else None
     except FileNotFoundError:
-        raise LisanError(f"{sweep_dir} holds no sweep (no sweep.json): run lisan-sweep there first") from None
+        raise LisanError(f"{sweep_dir} holds no sweep (no sweep.json) and no seed group (no group.json): run "
+                         "lisan-sweep, or lisan-train --seeds, there first") from None
     except (ValueError, KeyError, TypeError):
         trials = None
     if trials is None:
