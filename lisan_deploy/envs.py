@@ -37,8 +37,11 @@ def _mujoco_warning(message: str) -> None:
         return
     import mujoco
 
-    mujoco.mju_writeLog("WARNING", message)  # MuJoCo's default handler: its log file, then stderr
-    print(f"WARNING: {message}\n", file=sys.stderr, flush=True)
+    config = mujoco.MjLogConfig.get()  # where MuJoCo's default handler would write (cli.quiet_mujoco_log: no file)
+    if config.logto_file:
+        mujoco.mju_writeLog("WARNING", message)
+    if config.logto_console:
+        print(f"WARNING: {message}\n", file=sys.stderr, flush=True)
 
 
 def _make(env_id: str, **kwargs):

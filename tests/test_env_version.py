@@ -12,7 +12,8 @@ def test_another_version_of_the_env_is_refused_unless_asked_and_mujoco_writes_no
         "v4": ("lisan-run", ex.netlist, "--env", "Hopper-v4", *short),
         "v4 asked": ("lisan-run", ex.netlist, "--env", "Hopper-v4", "--any-env-version", *short, "--json"),
         "v5": ("lisan-run", ex.netlist, "--env", "Hopper-v5", *short),
-        # HalfCheetah's model makes MuJoCo warn as it compiles (the default handler's MUJOCO_LOG.TXT)
+        # HalfCheetah's model makes MuJoCo warn as it compiles (silenced: lisan_deploy/envs.py), and MuJoCo's
+        # default handler would write MUJOCO_LOG.TXT
         "cheetah": ("lisan-run", ex.netlist, "--env", "halfcheetah", *short),
     }, cwd=cwd)
     line = assert_one_line_error(res["v4"], "lisan-run", "Hopper-v5", "Hopper-v4", "--any-env-version")
@@ -21,7 +22,7 @@ def test_another_version_of_the_env_is_refused_unless_asked_and_mujoco_writes_no
     assert '"env_id": "Hopper-v4"' in res["v4 asked"].stdout
     assert res["v5"].returncode == 0, res["v5"].stderr
     assert_one_line_error(res["cheetah"], "lisan-run", "17 and 6")  # another env entirely: its shapes decide
-    assert "settotalmass" in res["cheetah"].stderr  # MuJoCo did warn, on the console
+    assert "settotalmass" not in res["cheetah"].stderr  # its warning about Gymnasium's model is silenced
     assert not (cwd / "MUJOCO_LOG.TXT").exists(), sorted(p.name for p in cwd.iterdir())
 
 
