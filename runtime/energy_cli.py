@@ -134,26 +134,32 @@ def report(netlist, stages: list[dict], model: dict, control_rate: float, source
 
 
 def print_report(r: dict, name: str) -> None:
+    """The table in the commands' one convention: nJ per inference (as lisan-export), uJ per episode (as
+    lisan-run); the JSON keeps the model's own unit, pJ (`*_pj`)."""
+    nj = 1e-3  # pJ -> nJ
     print(f"{name}: {r['source']}; energy model {r['model']['name']}")
     print(f"  {r['model']['citation']}")
-    print(f"{'stage':<18}{'neurons':>8}{'synapses':>10}{'spikes':>9}{'SynOps':>11}{'updates':>9}{'MACs':>7}{'energy pJ':>11}")
+    print(f"{'stage':<18}{'neurons':>8}{'synapses':>10}{'spikes':>9}{'SynOps':>11}{'updates':>9}{'MACs':>7}"
+          f"{'energy nJ':>11}")
     for s in r["stages"]:
         print(f"{s['stage']:<18}{s['neurons']:>8}{s['synapses']:>10}{s['spikes_per_inference']:>9.1f}"
               f"{s['synops_per_inference']:>11.1f}{s['neuron_updates_per_inference']:>9.0f}{s['macs_per_inference']:>7.0f}"
-              f"{s['energy_pj']:>11.1f}")
+              f"{s['energy_pj'] * nj:>11.3f}")
     t, a = r["totals"], r["ann"]
     print(f"{'total per inference':<18}{'':>8}{'':>10}{'':>9}{t['synops_per_inference']:>11.1f}"
-          f"{t['neuron_updates_per_inference']:>9.0f}{t['macs_per_inference']:>7.0f}{t['energy_pj_per_inference']:>11.1f}")
+          f"{t['neuron_updates_per_inference']:>9.0f}{t['macs_per_inference']:>7.0f}"
+          f"{t['energy_pj_per_inference'] * nj:>11.3f}")
     print(f"per 1000-step episode: {t['energy_uj_per_1000_steps']:.3f} uJ; at {t['control_rate_hz']:.0f} actions/s: "
           f"{t['power_uw']:.3f} uW")
-    print(f"dense ANN {a['shape']} ({a['macs_per_inference']} MACs per inference): fp32 {a['fp32_pj_per_inference']:.0f} pJ "
-          f"(SNN/ANN {a['snn_over_ann_fp32']:.3f}), int8 {a['int8_pj_per_inference']:.0f} pJ (SNN/ANN {a['snn_over_ann_int8']:.3f})")
+    print(f"dense ANN {a['shape']} ({a['macs_per_inference']} MACs per inference): fp32 "
+          f"{a['fp32_pj_per_inference'] * nj:.2f} nJ (SNN/ANN {a['snn_over_ann_fp32']:.3f}), int8 "
+          f"{a['int8_pj_per_inference'] * nj:.2f} nJ (SNN/ANN {a['snn_over_ann_int8']:.3f})")
     print("  fp32 ANN: the float network this SNN replaces on a GPU-like target; int8 ANN: the fair comparison for an "
           "integer chip")
     s = r["sensitivity"]
     rate = "as measured" if r.get("measured") else "at the calibration estimate"
-    print(f"sensitivity to firing rate: {s['energy_pj_at_half_rate']:.0f} pJ at half, {s['energy_pj_at_measured_rate']:.0f} "
-          f"pJ {rate}, {s['energy_pj_at_2x_rate']:.0f} pJ at twice the rate")
+    print(f"sensitivity to firing rate: {s['energy_pj_at_half_rate'] * nj:.2f} nJ at half, "
+          f"{s['energy_pj_at_measured_rate'] * nj:.2f} nJ {rate}, {s['energy_pj_at_2x_rate'] * nj:.2f} nJ at twice the rate")
     for line in r["assumptions"]:
         print(f"  assumption: {line}")
 

@@ -1,6 +1,7 @@
 """One spelling across the commands: --energy-model in lisan-run and lisan-energy (--model kept as an alias in
-both), --quiet on the commands that print tables, energy per episode in uJ in lisan-run and lisan-inspect, and
-lisan-energy without --log calls its figure a calibration estimate, never "as measured"."""
+both), --quiet on the commands that print tables, energy per episode in uJ in lisan-run and lisan-inspect, energy
+per inference in nJ in lisan-energy's table (as lisan-export prints it), and lisan-energy without --log calls its
+figure a calibration estimate, never "as measured"."""
 
 import json
 import re
@@ -19,6 +20,7 @@ def results(tmp_path_factory):
         "energy measured": ("lisan-energy", net, "--log", log, "--energy-model", "horowitz45-int"),
         "energy old spelling": ("lisan-energy", net, "--model", "horowitz45-int", "--json"),
         "energy new spelling": ("lisan-energy", net, "--energy-model", "horowitz45-int", "--json"),
+        "energy measured json": ("lisan-energy", net, "--log", log, "--energy-model", "horowitz45-int", "--json"),
         "energy quiet": ("lisan-energy", net, "--quiet"),
         "run model alias": ("lisan-run", net, "--episodes", 1, "--max-steps", 5, "--no-log",
                             "--model", "horowitz45-int"),
@@ -44,7 +46,7 @@ def test_energy_without_a_log_is_not_called_measured(results):
     assert estimate.returncode == 0 and measured.returncode == 0, (estimate.stderr, measured.stderr)
     assert "measured" not in estimate.stdout, estimate.stdout
     assert "estimated on calibration" in estimate.stdout and "at the calibration estimate" in estimate.stdout
-    assert "pJ as measured" in measured.stdout, measured.stdout
+    assert "nJ as measured" in measured.stdout, measured.stdout
 
 
 def test_quiet_prints_no_table(results):
@@ -78,3 +80,17 @@ def test_verify_quiet_prints_only_failures(results):
                   "--max-action-error", "0", cwd=runs.ex.dir)
     lines = failing.stdout.splitlines()
     assert failing.returncode == 1 and lines and all(line.startswith("FAIL: ") for line in lines), failing.stdout
+
+
+def test_energy_per_inference_is_in_nj_and_per_episode_in_uj(results):
+    _, res = results
+    table, report = res["energy measured"].stdout, json.loads(res["energy measured json"].stdout)
+    lines = table.splitlines()
+    header = next(line for line in lines if line.startswith("stage"))
+    assert header.split()[-2:] == ["energy", "nJ"], header
+    total = next(line for line in lines if line.startswith("total per inference"))
+    assert float(total.split()[-1]) == pytest.approx(report["totals"]["energy_pj_per_inference"] / 1000, abs=5e-4)
+    ann = next(line for line in lines if line.startswith("dense ANN"))
+    assert re.search(r"fp32 [\d.]+ nJ .*int8 [\d.]+ nJ", ann), ann
+    assert [line for line in lines[2:] if "pJ" in line] == [], table  # pJ only in the energy model's citation
+    assert re.search(r"per 1000-step episode: [\d.]+ uJ", table), table
