@@ -98,18 +98,53 @@ def episode_starts(steps) -> list[tuple[float, int]]:
     return starts
 
 
+FEW_EPISODES = 3  # up to this many episodes, the whole log is drawn over time; more: returns as bars, one in detail
+DETAIL_STEPS = 400  # the detail window of one episode (steps): more than a few hundred steps draw a solid band
+
+
 def plot_log(log, path: str) -> None:
-    """Actions, rewards and firing rates over simulated time, episodes marked, one title naming the run."""
+    """Actions, rewards and firing rates over simulated time, one title naming the run. A log of a few
+    episodes is drawn whole, episodes marked; one of many (more than FEW_EPISODES) shows each episode's
+    return as a bar and the first DETAIL_STEPS steps of one episode (the one of median return) in detail."""
     from lisan_deploy.plotting import pyplot, save_figure
 
     plt = pyplot()
 
     steps = log.messages.get("/step", [])
+    spk = log.messages.get("/spikes", [])
+    starts = episode_starts(steps)
+    episodes = {e["episode"]: e for e in log.topic("/episode")} if log.is_lisan else {}
+    meta = log.run_metadata if log.is_lisan else {}
+    what = ", ".join(x for x in (meta.get("netlist_file"), meta.get("env_id"), meta.get("backend")) if x)
+    name = f"{log.path.name}" + (f" ({what})" if what else "")
+    if len(starts) > FEW_EPISODES:
+        return _plot_many_episodes(plt, save_figure, steps, spk, starts, episodes, name, path)
     t = np.array([ts for ts, _ in steps]) / 1e9
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+    _draw_over_time(axes, steps, spk, t)
+    for k, (t0, ep) in enumerate(starts):
+        for ax in axes:
+            if k:  # the boundary between two episodes
+                ax.axvline(t0, color="0.35", lw=0.8, ls="--", zorder=1)
+        e = episodes.get(ep)
+        label = f"ep {ep}" + (f": return {e['return']:.0f}" if e else "")
+        axes[0].annotate(label, (t0, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -10),
+                         textcoords="offset points", fontsize=7, color="0.25")
+    _headroom(axes[0], axes[2])
+    fig.suptitle(f"{name}: {len(starts)} episode(s), dashed lines mark episode starts", fontsize=10)
+    save_figure(fig, path, dpi=110)
+
+
+def _headroom(*axes) -> None:
+    for ax in axes:  # headroom: the legend (and the episode labels) above the lines, not on them
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(lo, hi + 0.3 * (hi - lo))
+
+
+def _draw_over_time(axes, steps, spk, t) -> None:
+    """Actions, reward and each layer's firing rate of `steps` (and their /spikes messages) on three axes."""
     actions = np.array([m["action"] for _, m in steps]) if steps else np.zeros((0, 1))
     rewards = np.array([m["reward"] for _, m in steps])
-    spk = log.messages.get("/spikes", [])
-    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
     for j in range(actions.shape[1]):
         axes[0].plot(t, actions[:, j], lw=0.8, label=f"action {j}")
     axes[0].set_ylabel("action (env units)")
@@ -128,23 +163,52 @@ def plot_log(log, path: str) -> None:
         axes[2].legend(loc="upper right", fontsize=7, ncol=len(layers))
     axes[2].set_ylabel("firing rate\n(spikes / neuron / timestep)")
     axes[2].set_xlabel("simulated time (s)")
-    starts = episode_starts(steps)
-    episodes = {e["episode"]: e for e in log.topic("/episode")} if log.is_lisan else {}
-    for k, (t0, ep) in enumerate(starts):
-        for ax in axes:
-            if k:  # the boundary between two episodes
-                ax.axvline(t0, color="0.35", lw=0.8, ls="--", zorder=1)
-        e = episodes.get(ep)
-        label = f"ep {ep}" + (f": return {e['return']:.0f}" if e else "")
-        axes[0].annotate(label, (t0, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -10),
-                         textcoords="offset points", fontsize=7, color="0.25")
-    for ax in (axes[0], axes[2]):  # headroom: the legend (and the episode labels) above the lines, not on them
-        lo, hi = ax.get_ylim()
-        ax.set_ylim(lo, hi + 0.3 * (hi - lo))
-    meta = log.run_metadata if log.is_lisan else {}
-    what = ", ".join(x for x in (meta.get("netlist_file"), meta.get("env_id"), meta.get("backend")) if x)
-    fig.suptitle(f"{log.path.name}" + (f" ({what})" if what else "") + f": {len(starts)} episode(s), "
-                 "dashed lines mark episode starts", fontsize=10)
+
+
+def _plot_many_episodes(plt, save_figure, steps, spk, starts, episodes, name: str, path: str) -> None:
+    order = [ep for _, ep in starts]
+    returns = [episodes[ep]["return"] if ep in episodes else np.nan for ep in order]
+    lengths = [episodes[ep]["length"] if ep in episodes else 0 for ep in order]
+    known = [i for i, r in enumerate(returns) if np.isfinite(r)]
+    pick = order[sorted(known, key=lambda i: returns[i])[len(known) // 2]] if known else order[0]  # median return
+    fig = plt.figure(figsize=(11, 9))
+    grid = fig.add_gridspec(4, 1, height_ratios=[1.3, 1, 0.8, 1])
+    bars = fig.add_subplot(grid[0])
+    x = np.arange(len(order))
+    colors = ["tab:orange" if ep == pick else "tab:blue" for ep in order]
+    bars.bar(x, np.nan_to_num(returns), color=colors, width=0.8)
+    seeds = [episodes[ep]["seed"] if ep in episodes else ep for ep in order]
+    bars.set_xticks(x, [str(s) for s in seeds], fontsize=7 if len(order) <= 40 else 5)
+    if len(order) > 60:  # a tick every few episodes
+        every = int(np.ceil(len(order) / 30))
+        bars.set_xticks(x[::every], [str(s) for s in seeds[::every]], fontsize=7)
+    bars.set_xlabel("episode seed")
+    bars.set_ylabel("episode return")
+    finite = [returns[i] for i in known]
+    mean = float(np.mean(finite)) if finite else float("nan")
+    if finite:
+        bars.axhline(mean, color="0.3", ls="--", lw=0.9, label=f"mean {mean:.1f}")
+        bars.legend(fontsize=7, loc="lower right")
+    bars.set_title(f"return of each of {len(order)} episodes (orange: episode {pick}, drawn in detail below; "
+                   f"lengths {min(lengths)}-{max(lengths)} steps)", fontsize=9)
+    window = [(ts, m) for ts, m in steps if m["episode"] == pick][:DETAIL_STEPS]
+    t0 = window[0][0] if window else 0  # ns: the window is drawn from the episode's start
+    in_window = {ts for ts, _ in window}
+    wspk = [(ts - t0, m) for ts, m in spk if ts in in_window]
+    t = (np.array([ts for ts, _ in window]) - t0) / 1e9
+    axes = [fig.add_subplot(grid[1])]
+    axes += [fig.add_subplot(grid[k], sharex=axes[0]) for k in (2, 3)]
+    _draw_over_time(axes, window, wspk, t)
+    e = episodes.get(pick)
+    shown = f"its first {len(window)} of {e['length']} steps" if e and e["length"] > len(window) else \
+        f"all {len(window)} steps"
+    axes[0].set_title(f"episode {pick}" + (f" (seed {e['seed']}, return {e['return']:.1f})" if e else "")
+                      + f": {shown}", fontsize=9)
+    axes[2].set_xlabel("simulated time since the episode's start (s)")
+    for ax in axes[:2]:
+        ax.tick_params(labelbottom=False)
+    _headroom(axes[0], axes[2])
+    fig.suptitle(f"{name}: {len(order)} episodes, mean return {mean:.1f}", fontsize=10)
     save_figure(fig, path, dpi=110)
 
 

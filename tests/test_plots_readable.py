@@ -115,3 +115,27 @@ def test_verify_plot(made, figures, tmp_path):
     assert len(heights) == 3 and all(low < h <= high for h in heights) and 100 <= high <= 101
     assert low < thresholds[0].get_ydata()[0] < high
     assert agreement.get_ylabel() == "spike agreement (%)" and agreement.get_xlabel() == "layer"
+
+
+def test_inspect_plot_of_many_episodes_shows_returns_as_bars_and_one_episode_in_detail(made, figures, tmp_path):
+    from _lisan_run_common import run
+    from lisan_deploy.runtime.inspect_cli import DETAIL_STEPS, plot_log
+    from lisan_deploy.runtime.mcap_read import read_run_log
+
+    runs, _, _ = made
+    log_path = tmp_path / "many.mcap"
+    res = run("lisan-run", runs.ex.netlist, "--env", "hopper", "--episodes", 6, "--max-steps", 30, "--log", log_path,
+              "--quiet", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    plot_log(read_run_log(log_path), str(tmp_path / "many.png"))
+    fig, = figures
+    assert "6 episodes, mean return" in fig._suptitle.get_text()
+    bars, actions, rewards, rates = fig.axes
+    assert len(bars.patches) == 6 and bars.get_ylabel() == "episode return" and bars.get_xlabel() == "episode seed"
+    assert "return of each of 6 episodes" in bars.get_title()
+    assert actions.get_title().startswith("episode ") and "(env units)" in actions.get_ylabel()
+    assert rewards.get_ylabel() == "reward per step" and "spikes / neuron / timestep" in rates.get_ylabel()
+    assert rates.get_xlabel() == "simulated time since the episode's start (s)"
+    shown = {len(line.get_xdata()) for line in actions.lines}
+    assert shown and max(shown) <= min(DETAIL_STEPS, 30)  # one episode's steps, not every episode's
+    assert not any(t.get_text().startswith("ep ") for t in actions.texts)  # no per-episode labels to overprint
