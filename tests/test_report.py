@@ -219,3 +219,52 @@ def test_lisan_report_reads_a_seed_group_as_one_models_seeds(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "lisan_deploy.report.cli", str(group)], capture_output=True, text=True)
     assert bad.returncode == 2 and "not a readable lisan-train seed group" in bad.stderr, bad.stderr
     assert bad.stderr.count("\n") == 1
+
+
+@pytest.fixture
+def saved_figures(monkeypatch):
+    import lisan_deploy.report.figures as figures
+
+    saved = []
+    monkeypatch.setattr(figures, "save_figure", lambda fig, path, dpi=110: saved.append(fig))
+    return saved
+
+
+def test_curves_of_many_models_are_small_multiples_and_of_few_one_panel(tmp_path, saved_figures):
+    from lisan_deploy.report.figures import FEW_MODELS, curves_figure
+
+    models = ["lisan", "popsan", "popsan-sr", "popsan-li", "dan", "popsan,recipe=popsan", "popsan,coding=pop-poisson"]
+    many = [Group(m, "hopper", m.split(",")[0], {}, [Curve(s, np.array([1000, 2000]), np.array([10.0 * i, 20.0 + s]))
+                                                    for s in (0, 1)]) for i, m in enumerate(models)]
+    curves_figure(many, tmp_path / "c.png", "Learning curves")
+    fig, = saved_figures
+    shown = [ax for ax in fig.axes if ax.axison]
+    assert len(shown) == len(models) > FEW_MODELS and len(fig.axes) == 8  # 2 rows of 4, one left empty
+    assert [ax.get_title() for ax in shown] == [f"{m} on hopper" for m in models]
+    for ax in shown:
+        assert ax.get_xlabel() == "environment steps" and "evaluation return" in ax.get_ylabel()
+        assert ax.get_legend() is not None
+    assert len({ax.get_ylim() for ax in shown}) == 1  # one y range: the panels compare
+    w, h = fig.get_size_inches() * 110
+    assert w >= 1600 and h >= 700, (w, h)
+    saved_figures.clear()
+    curves_figure(many[:3] + [Group("lisan", "Pendulum-v1", "lisan", {}, [many[0].curves[0]])], tmp_path / "d.png",
+                  "Learning curves")
+    fig, = saved_figures
+    assert [ax.get_title() for ax in fig.axes] == ["Learning curves: hopper", "Learning curves: Pendulum-v1"]
+    assert len(fig.axes[0].get_legend().get_texts()) == 3
+
+
+def test_fig2_gives_every_neuron_a_voltage_scale(tmp_path, saved_figures):
+    from lisan_deploy.report.figures import neuron_figure
+
+    neuron_figure(tmp_path / "n.png")
+    fig, = saved_figures
+    assert len(fig.axes) == 6  # input, LIF, four LISN neurons
+    assert fig.axes[0].get_ylabel() == "input x(t)" and "LIF voltage V(t)" in fig.axes[1].get_ylabel()
+    for i, ax in enumerate(fig.axes[2:]):
+        assert ax.get_ylabel() == f"LISN {i + 1}\nvoltage V(t)"
+        ticks = [t for t in ax.get_yticks() if ax.get_ylim()[0] <= t <= ax.get_ylim()[1]]
+        assert len(ticks) >= 2 and min(ticks) <= 0.0 and max(ticks) >= 1.0, ticks  # a scale, not neuron names
+        assert any(line.get_ydata()[0] == 0.5 for line in ax.lines if len(line.get_ydata()) == 2)  # threshold
+    assert fig.axes[-1].get_xlabel() == "timestep t"

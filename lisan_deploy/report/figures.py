@@ -60,7 +60,10 @@ def neuron_figure(path: str | Path, steps: int = 200, seed: int = 0) -> None:
     lif_spikes, lif_volts = simulate(drive[:, :1], None, Reset.HARD)
     lisn_spikes, lisn_volts = simulate(drive, lateral, Reset.SOFT)
     plt = pyplot()
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, gridspec_kw={"height_ratios": [1, 2, 3]})
+    n = lisn_volts.shape[1]
+    fig, axes = plt.subplots(2 + n, 1, figsize=(8, 3 + 1.3 * n), sharex=True,
+                             gridspec_kw={"height_ratios": [1, 2] + [1] * n})
+    lisn_axes = axes[2:]
     t = np.arange(steps)
     axes[0].plot(t, drive[:, 0], color="k")
     axes[0].set_ylabel("input x(t)")
@@ -70,18 +73,20 @@ def neuron_figure(path: str | Path, steps: int = 200, seed: int = 0) -> None:
     axes[1].axhline(0.5, color="gray", ls="--", lw=0.8, label="threshold Vth")
     axes[1].plot(t[lif_spikes[:, 0] > 0], np.full(int(lif_spikes[:, 0].sum()), 1.1), "|", color="C3", ms=8,
                  label="LIF spikes")
-    axes[1].set_ylabel("voltage V(t)")
-    axes[1].legend(fontsize=7, loc="upper right")
-    for i in range(lisn_volts.shape[1]):
-        offset = 1.5 * i
-        axes[2].plot(t, lisn_volts[:, i] + offset, lw=0.9, color=f"C{i}")
+    axes[1].set_ylabel("LIF voltage V(t)\n(dimensionless)", fontsize=8)
+    axes[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the panel, off the spikes
+    for i, ax in enumerate(lisn_axes):  # a panel of its own per LISN neuron: each with its voltage scale
+        ax.plot(t, lisn_volts[:, i], lw=0.9, color=f"C{i}", label=f"LISN {i + 1} membrane voltage")
         fired = lisn_spikes[:, i] > 0
-        axes[2].plot(t[fired], np.full(int(fired.sum()), offset + 1.05), "|", color=f"C{i}", ms=6)
-        axes[2].axhline(offset + 0.5, color="gray", ls="--", lw=0.6)
-    axes[2].set_yticks([1.5 * i for i in range(lisn_volts.shape[1])],
-                       [f"LISN {i + 1}" for i in range(lisn_volts.shape[1])])
-    axes[2].set_ylabel("voltage V(t) (offset per neuron), spikes |")
-    axes[2].set_xlabel("timestep t")
+        top = max(1.1, float(lisn_volts[:, i].max()) + 0.1)
+        ax.plot(t[fired], np.full(int(fired.sum()), top), "|", color=f"C{i}", ms=6, label="spikes")
+        ax.axhline(0.5, color="gray", ls="--", lw=0.6, label="threshold Vth")
+        ax.set_ylim(min(0.0, float(lisn_volts[:, i].min())) - 0.05, top + 0.15)
+        ax.set_ylabel(f"LISN {i + 1}\nvoltage V(t)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        if i == 0:
+            ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    lisn_axes[-1].set_xlabel("timestep t")
     save_figure(fig, path)
 
 
@@ -93,26 +98,82 @@ def _band(ax, group: Group, label: str, color) -> None:
     ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2)
 
 
+def _steps_axis(ax) -> None:
+    """Environment steps in thousands on the x axis (`100k`), not six-digit tick labels."""
+    from matplotlib.ticker import FuncFormatter
+
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
+
+
 def _label_panel(ax, title: str) -> None:
     ax.set_title(title, fontsize=9)
+    _steps_axis(ax)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("evaluation return (mean over seeds ± std)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
 
 
+FEW_MODELS = 4  # up to this many models share an environment's panel; more get a panel each (small multiples)
+
+
 def curves_figure(groups: list[Group], path: str | Path, title: str) -> None:
-    """One panel per environment, one curve per model: mean over seeds with a +- std band (Fig. 4)."""
+    """Fig. 4: one panel per environment, one curve per model (mean over seeds with a +- std band); where an
+    environment has more than FEW_MODELS models, small multiples instead: a panel per model on that
+    environment (its band, the other models' means in grey behind it, one y range for the environment)."""
     envs = list(dict.fromkeys(g.env for g in groups))
     models = list(dict.fromkeys(g.model for g in groups))
+    per_env = {env: [g for g in groups if g.env == env] for env in envs}
     plt = pyplot()
-    fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.8), squeeze=False)
-    for ax, env in zip(axes[0], envs):
-        for g in groups:
-            if g.env == env:
+    if max(len(v) for v in per_env.values()) <= FEW_MODELS:
+        fig, axes = plt.subplots(1, len(envs), figsize=(6.5 * len(envs), 4.8), squeeze=False)
+        for ax, env in zip(axes[0], envs):
+            for g in per_env[env]:
                 _band(ax, g, g.model, f"C{models.index(g.model) % 10}")
-        _label_panel(ax, f"{title}: {env}")
+            _label_panel(ax, f"{title}: {env}")
+        save_figure(fig, path)
+        return
+    cols = min(4, max(len(v) for v in per_env.values()))
+    rows = [(env, members[i:i + cols]) for env, members in per_env.items() for i in range(0, len(members), cols)]
+    fig, axes = plt.subplots(len(rows), cols, figsize=(4.2 * cols, 3.3 * len(rows)), squeeze=False)
+    for r, (env, members) in enumerate(rows):
+        lo, hi = _env_range(per_env[env])
+        for c in range(cols):
+            ax = axes[r][c]
+            if c >= len(members):
+                ax.set_axis_off()
+                continue
+            g = members[c]
+            for other in per_env[env]:
+                if other is not g:
+                    steps, table = other.common()
+                    ax.plot(steps, table.mean(axis=0), color="0.75", lw=0.8, zorder=1)
+            _band(ax, g, g.model, f"C{models.index(g.model) % 10}")
+            ax.plot([], [], color="0.75", lw=0.8, label="the other models (means)")
+            ax.set_ylim(lo, hi)
+            ax.set_title(f"{g.model} on {env}", fontsize=9)
+            _steps_axis(ax)
+            ax.set_xlabel("environment steps", fontsize=8)
+            ax.set_ylabel("evaluation return\n(mean over seeds ± std)", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=6, loc="upper left")
+    fig.suptitle(f"{title}: one panel per model", fontsize=10)
     save_figure(fig, path)
+
+
+def _env_range(members: list[Group]) -> tuple[float, float]:
+    """One y range for every panel of an environment: its bands' extremes, with a margin."""
+    lo, hi = np.inf, -np.inf
+    for g in members:
+        _, table = g.common()
+        if table.size:
+            mean, std = table.mean(axis=0), table.std(axis=0)
+            lo, hi = min(lo, float((mean - std).min())), max(hi, float((mean + std).max()))
+    if not np.isfinite(lo):
+        return 0.0, 1.0
+    margin = 0.05 * (hi - lo or 1.0)
+    return lo - margin, hi + margin
 
 
 def coding_groups(groups: list[Group]) -> dict[tuple[str, str], list[Group]]:
