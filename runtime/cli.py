@@ -36,7 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "it has none; a value above that limit is capped at it, with a note)")
     p.add_argument("--backend", choices=list(BACKENDS), default="numpy",
                    help="numpy: runtime engine; onnx: the integer ONNX model through onnxruntime; c: C99 generated "
-                        "from the netlist, compiled by the system C compiler (cached by content hash), run by ctypes")
+                        "from the netlist, compiled by $CC (refused if it names no compiler) or else cc, gcc or clang, "
+                        "cached by content hash (a cached build for this CPU runs where no compiler is installed), "
+                        "run by ctypes")
     p.add_argument("--onnx", default=None, help="integer ONNX model for --backend onnx (default: beside the netlist)")
     p.add_argument("--log", default=None, help="MCAP log path (default: <out-dir>/run-s<seed>-<backend>.mcap)")
     p.add_argument("--out-dir", default=None,
