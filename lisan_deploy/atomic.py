@@ -92,6 +92,25 @@ def _lock_now(fd: int) -> bool:
     return True
 
 
+FOLDER_LOCK = ".lock"
+
+
+def lock_folder(folder: str | os.PathLike, what: str = "trained"):
+    """Hold an exclusive OS lock on `folder` (its file .lock, created if missing) for as long as the
+    returned file stays open: the one process that may write the folder. The kernel drops the lock
+    when the holder closes it or dies, so a killed process never leaves the folder locked. A second
+    holder is refused in one line."""
+    folder = make_folder(folder)
+    try:
+        fd = os.open(folder / FOLDER_LOCK, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as exc:
+        raise LisanError(f"cannot write {folder}: {exc.strerror or exc}") from None
+    if not _lock_now(fd):
+        os.close(fd)
+        raise LisanError(f"{folder} is being {what} by another process: let it finish, or stop it, first")
+    return os.fdopen(fd, "rb+")
+
+
 def being_written(target: str | os.PathLike) -> bool:
     """True if another process holds the lock of `open_exclusive` on the existing file `target`."""
     try:

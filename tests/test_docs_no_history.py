@@ -26,8 +26,6 @@ COMMIT = re.compile(r"\bcommit", re.IGNORECASE)
 ALLOWED = {
     ("training/recipe.py", "commit 5e5b904"): "PopSAN's public code (combra-lab/pop-spiking-deep-rl) at the commit "
                                               "its recipe is taken from: a citation of another project's code",
-    ("training/train.py", "earlier sessions of a resumed run"): "the processes a resumed training run has run in "
-                                                                "(the run's wall clock), not the project's history",
 }
 
 

@@ -69,6 +69,7 @@ def test_an_interrupted_commit_is_finished_and_an_uncommitted_one_discarded(tmp_
     torch.save({"step": 0}, s1 / "resume.pt")  # what an older resume point would be
     trainer = resume_group(group)
     assert trainer.step == 400 and not (s1 / NEXT).exists()
+    trainer.close()  # the folder's one writer lets go
     # Killed before the commit: resume-next.pt of a later step belongs to no resume point.
     state0 = torch.load(group / "s0" / "resume.pt", weights_only=True)
     torch.save(dict(state0, step=800), group / "s0" / NEXT)
@@ -81,7 +82,7 @@ def run_cli(*args, cwd):
                           capture_output=True, text=True)
 
 
-@pytest.mark.parametrize("seeds, fragment", [("0,0", "repeated"), ("-1", "-1"), ("", "''"), ("3-1", "at least one")])
+@pytest.mark.parametrize("seeds, fragment", [("0,0", "repeated"), ("-1", "-1"), ("", "''"), ("3-1", "runs backwards")])
 def test_bad_seeds_are_one_line(tmp_path, seeds, fragment):
     res = run_cli(*TINY, "--seeds", seeds, "--steps", "100", "--out", tmp_path / "g", cwd=tmp_path)
     lines = res.stderr.strip().splitlines()

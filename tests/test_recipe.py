@@ -74,9 +74,13 @@ def test_output_saturation_counts_silent_and_always_firing_neurons():
     with torch.no_grad():
         out.ff.weight.zero_()
         out.ff.bias.copy_(torch.tensor([10.0] * 3 + [-10.0] * 5 + [0.3] * 2))  # 3 always, 5 never, 2 sometimes
-    never, always = output_saturation(actor, obs)
-    # a constant input current of 0.3 (< Vth 0.5) reaches 0.3 (1 + a) > 0.5 by t = 2: those fire, not always
-    assert (never, always) == (0.5, 0.3)
+    never, always, constant = output_saturation(actor, obs)
+    # a constant input current of 0.3 (< Vth 0.5) reaches 0.3 (1 + a) > 0.5 by t = 2: those fire, not always;
+    # but with no weights every neuron's count is the same for every state: the population is dead
+    assert (never, always, constant) == (0.5, 0.3, 1.0)
+    with torch.no_grad():
+        out.ff.weight[-2:] = torch.tensor([1.0, -1.0] * 4) * 0.3  # the two "sometimes" neurons hear the state
+    assert output_saturation(actor, obs)[2] == 0.8
     assert output_saturation(actor, obs[:0]) is None
     assert output_saturation(build_actor(preset_config("dan").replace(obs_dim=3, act_dim=2)), obs) is None
 

@@ -145,6 +145,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from lisan_deploy.training.group import GroupTrainer
 
     trainer = prepare(args, argv)
+    if args.resume and trainer.trained_steps >= trainer.run.loop.total_steps:
+        print(f"{args.resume} is complete: it has trained all {trainer.run.loop.total_steps} steps; nothing to "
+              "resume (give --steps with a larger total to train it further)", file=sys.stderr)
+        return 0
     if isinstance(trainer, GroupTrainer):
         trainer.train(progress=not args.quiet)
         for seat in trainer.seats:
@@ -178,8 +182,9 @@ def prepare(args: argparse.Namespace, argv: Sequence[str] | None):
             raise LisanError(f"--resume continues the group as it was configured: {', '.join(ignored)} cannot be "
                              "changed (only --steps and --quiet)")
         trainer = resume_group(args.resume, total_steps=steps)
-        print(f"resuming the group {args.resume} ({len(trainer.seeds)} seeds) at step {trainer.step}",
-              file=sys.stderr)
+        if trainer.trained_steps < trainer.run.loop.total_steps:
+            print(f"resuming the group {args.resume} ({len(trainer.seeds)} seeds) at step {trainer.step}",
+                  file=sys.stderr)
         return trainer
     if args.seeds is not None:
         seeds = parse_seeds(args.seeds)
@@ -197,7 +202,8 @@ def prepare(args: argparse.Namespace, argv: Sequence[str] | None):
             raise LisanError(f"--resume continues the run as it was configured: {', '.join(ignored)} cannot be "
                              "changed (only --steps and --quiet)")
         trainer = resume_run(args.resume, total_steps=steps)
-        print(f"resuming {args.resume} at step {trainer.step}", file=sys.stderr)
+        if trainer.trained_steps < trainer.run.loop.total_steps:
+            print(f"resuming {args.resume} at step {trainer.step}", file=sys.stderr)
     elif args.fixed_point is not None or args.init is not None:
         trainer = start_fine_tune(args, argv, steps)
     else:
@@ -267,7 +273,11 @@ def start_fine_tune(args, argv, steps):
     ft = FineTuneConfig(bits=args.fixed_point, method=args.fine_tune, source=str(args.init),
                         critic_warmup=args.critic_warmup)
     out = args.out or f"runs/{source.actor.config.preset}-int{args.fixed_point}-{args.fine_tune}-s{args.seed}"
-    return start_run(out, RunConfig(source.actor.config, TD3Config(**td3), loop, ft), source)
+    trainer = start_run(out, RunConfig(source.actor.config, TD3Config(**td3), loop, ft), source)
+    if trainer.warm_critics and loop.total_steps <= ft.critic_warmup:
+        print(f"lisan-train: warning: --steps {loop.total_steps} is within the critic warm-up (--critic-warmup "
+              f"{ft.critic_warmup}): only the critics learn, the actor stays as it was given", file=sys.stderr)
+    return trainer
 
 
 def entry() -> int:

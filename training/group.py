@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lisan_deploy.atomic import make_folder, write_text_atomic
+from lisan_deploy.atomic import lock_folder, make_folder, write_text_atomic
 from lisan_deploy.envs import make_env, resolve_env_id
 from lisan_deploy.errors import LisanError, shorten
 
@@ -43,7 +43,7 @@ from .denormals import flushed_denormals, start_workers_flushed
 from .ensemble import EnsembleActor, EnsembleCritic
 from .ensemble_td3 import EnsembleTD3Agent
 from .evaluate import DEAD_SAMPLE, evaluate, output_saturation
-from .train import EVAL_SEED_OFFSET, RunConfig, complete_actor_config, record_evaluation, write_curve_plot
+from .train import EVAL_SEED_OFFSET, OBSERVE_EVERY, RunConfig, complete_actor_config, record_evaluation, write_curve_plot
 
 GROUP_FILE = "group.json"
 NEXT = "resume-next.pt"
@@ -101,6 +101,8 @@ class GroupTrainer:
         self.wall_offset = 0.0
         self.resume_step = None
         self.observer = None
+        self.folder_lock = None  # the open lock file of group_dir while this trainer may write it
+        self.trained_steps = 0  # the steps the group had trained when it was opened
 
     def seed_run(self, seat: Seat) -> RunConfig:
         return replace(self.run, loop=replace(self.run.loop, seed=seat.seed))
@@ -157,7 +159,7 @@ class GroupTrainer:
                     self.reset_env(k)
                 if self.step % loop.eval_every == 0 and self.step < loop.total_steps:
                     self.save_resume_point()
-                if self.observer is not None and self.step % 500 == 0:
+                if self.observer is not None and self.step % OBSERVE_EVERY == 0:
                     self.observer(self)
         except KeyboardInterrupt:
             bar.close()
@@ -171,6 +173,13 @@ class GroupTrainer:
         for seat in self.seats:
             write_curve_plot(seat.history, seat.run_dir / "curve.png",
                              f"{self.run.actor.preset} on {self.env_id}, seed {seat.seed}")
+        self.close()
+
+    def close(self) -> None:
+        """Give up the group folder (its lock): another process may resume it from now on."""
+        if self.folder_lock is not None:
+            self.folder_lock.close()
+            self.folder_lock = None
 
     def progress_fields(self) -> dict:
         last = [s.history[-1]["eval_return"] for s in self.seats]
@@ -302,10 +311,11 @@ def is_group(run_dir: str | Path) -> bool:
 
 def start_group(group_dir: str | Path, run: RunConfig, seeds: list[int]) -> GroupTrainer:
     group_dir = Path(group_dir)
+    lock = lock_folder(group_dir) if group_dir.is_dir() else None  # a group in progress there is refused first
     if (group_dir / GROUP_FILE).exists() or (group_dir / "run.json").exists():
         raise LisanError(f"{group_dir} already holds a run: continue it with --resume {group_dir}")
     trainer = GroupTrainer(group_dir, run, seeds)  # bad names fail here, before anything is written
-    make_folder(group_dir)
+    trainer.folder_lock = lock or lock_folder(group_dir)
     write_group_file(group_dir, trainer.run, seeds)
     for seat in trainer.seats:
         make_folder(seat.run_dir)
@@ -315,6 +325,7 @@ def start_group(group_dir: str | Path, run: RunConfig, seeds: list[int]) -> Grou
 
 def resume_group(group_dir: str | Path, total_steps: int | None = None) -> GroupTrainer:
     group_dir = Path(group_dir)
+    lock = lock_folder(group_dir)
     try:
         meta = json.loads((group_dir / GROUP_FILE).read_text())
         run = RunConfig.from_dict(meta["run"])
@@ -327,8 +338,9 @@ def resume_group(group_dir: str | Path, total_steps: int | None = None) -> Group
     if total_steps is not None:
         run.loop.total_steps = total_steps
     trainer = GroupTrainer(group_dir, run, seeds)
+    trainer.folder_lock = lock
     if committed is None:
-        return trainer  # killed before its first resume point: from step 0 again
+        return trainer  # killed before its first resume point: from step 0 again (its runs' steps count 0)
     states = []
     for seat in trainer.seats:
         nxt, path = seat.run_dir / NEXT, seat.run_dir / "resume.pt"
@@ -342,8 +354,12 @@ def resume_group(group_dir: str | Path, total_steps: int | None = None) -> Group
             raise LisanError(f"{path}: not the group's resume point (step {state.get('step')}, group at {committed})")
         states.append(state)
     trainer.load_seats(states)
+    # The seeds' checkpoints and curves run ahead of the resume point after its last evaluation: count them.
+    reached = max(trainer.step, *(int(h["step"]) for s in trainer.seats for h in s.history),
+                  *(int(load_torch_file(s.run_dir / "latest.pt").get("step", 0)) for s in trainer.seats
+                    if (s.run_dir / "latest.pt").exists()))
+    trainer.trained_steps = reached
     if total_steps is not None:
-        reached = max(trainer.step, *(int(h["step"]) for s in trainer.seats for h in s.history))
         if total_steps < reached:
             raise LisanError(f"--steps {total_steps} is below the {reached} steps {group_dir} has already trained; "
                              f"give a total of at least {reached}")

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lisan_deploy.atomic import make_folder, write_text_atomic
+from lisan_deploy.atomic import lock_folder, make_folder, write_text_atomic
 from lisan_deploy.cli import SEED_LIMIT
 from lisan_deploy.config import ActorConfig, FineTuneConfig, FineTuneMethod, check_config
 from lisan_deploy.envs import continuous_action_space, make_env, resolve_env_id
@@ -159,13 +159,15 @@ class Trainer:
         self.episodes = 0
         self.history: list[dict] = []
         self.best_return = -math.inf
-        self.wall_offset = 0.0  # wall time of earlier sessions of a resumed run
+        self.wall_offset = 0.0  # wall time of the earlier processes of a resumed run
         self.resume_step = None  # the step of the last resume point written or loaded
         self.obs = None
         # Called with the trainer every `observe_every` steps and after each evaluation (lisan-sweep's
         # status file); it must not touch the training state.
         self.observer = None
         self.observe_every = OBSERVE_EVERY
+        self.folder_lock = None  # the open lock file of run_dir while this trainer may write it
+        self.trained_steps = 0  # the steps the folder had trained when it was opened (resume: its curve too)
 
     # -- state that survives an interruption ------------------------------------------------------
     def state_dict(self) -> dict:
@@ -253,7 +255,14 @@ class Trainer:
             raise
         bar.close()
         write_curve_plot(self.history, self.run_dir / "curve.png", self.curve_title())
+        self.close()
         return self.history
+
+    def close(self) -> None:
+        """Give up the run folder (its lock): another process may resume it from now on."""
+        if self.folder_lock is not None:
+            self.folder_lock.close()
+            self.folder_lock = None
 
     def curve_title(self) -> str:
         ft = self.fine_tune
@@ -397,10 +406,11 @@ def write_curve_plot(history: list[dict], path: Path, title: str) -> None:
 def start_run(run_dir: str | Path, run: RunConfig, source: Source | None = None) -> Trainer:
     """A new run in `run_dir`; with `source` (and run.fine_tune), fixed-point fine-tuning of it."""
     run_dir = Path(run_dir)
+    lock = lock_folder(run_dir) if run_dir.is_dir() else None  # a run in progress there is refused first
     if (run_dir / "resume.pt").exists() or (run_dir / "run.json").exists():
         raise LisanError(f"{run_dir} already holds a run: continue it with --resume {run_dir}")
     trainer = Trainer(run_dir, run, source)  # bad names fail here, before anything is written
-    make_folder(run_dir)
+    trainer.folder_lock = lock or lock_folder(run_dir)
     if source is not None:
         teacher = actor_checkpoint(source.actor, trainer.env_id, source.step, run.loop.seed)
         save_torch_atomic(teacher, run_dir / TEACHER)
@@ -413,6 +423,7 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
     run_dir = Path(run_dir)
     if not (run_dir / "run.json").is_file():
         raise LisanError(f"{run_dir} holds no run (no run.json)")
+    lock = lock_folder(run_dir)
     state_path = run_dir / "resume.pt"
     try:
         run = RunConfig.from_dict(json.loads((run_dir / "run.json").read_text()))
@@ -444,11 +455,13 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
             trainer.load_state_dict(state)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise LisanError(f"{state_path}: damaged training state ({type(exc).__name__}: {shorten(str(exc), 100)})") from None
+    trainer.folder_lock = lock
+    # The checkpoints and curve may run ahead of resume.pt (it waits for an episode end): count them too.
+    reached = max([trainer.step, *(int(h["step"]) for h in trainer.history)])
+    if (run_dir / "latest.pt").exists():
+        reached = max(reached, int(load_torch_file(run_dir / "latest.pt").get("step", 0)))
+    trainer.trained_steps = reached
     if total_steps is not None:
-        # The checkpoints and curve may run ahead of resume.pt (it waits for an episode end): count them too.
-        reached = max([trainer.step, *(int(h["step"]) for h in trainer.history)])
-        if (run_dir / "latest.pt").exists():
-            reached = max(reached, int(load_torch_file(run_dir / "latest.pt").get("step", 0)))
         if total_steps < reached:
             raise LisanError(f"--steps {total_steps} is below the {reached} steps {run_dir} has already trained; "
                              f"give a total of at least {reached}")
