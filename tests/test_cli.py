@@ -93,12 +93,12 @@ FLAGS = [
     "--eval-max-steps", "--threads", "--no-obs-norm", "--quiet",
     # actor overrides
     "--hidden", "--coding", "--encoder-pop", "--decoder-pop", "--timesteps", "--threshold", "--current-decay",
-    "--voltage-decay", "--reset", "--lateral", "--lateral-k", "--lateral-init-std", "--surrogate-window",
+    "--voltage-decay", "--reset", "--lateral", "--lateral-k", "--lateral-init-std", "--surrogate", "--surrogate-window",
     "--encoder-threshold", "--std-init", "--obs-clip",
     # TD3
     "--actor-lr", "--critic-lr", "--batch-size", "--gamma", "--tau", "--policy-delay", "--buffer-size",
     "--expl-noise", "--target-noise", "--noise-clip", "--start-steps", "--update-after", "--update-every",
-    "--recipe", "--seeds",
+    "--actor-lr-warmup", "--poisson-anneal", "--recipe", "--seeds",
     # fixed-point fine-tuning
     "--fixed-point", "--init", "--fine-tune", "--critic-warmup",
 ]

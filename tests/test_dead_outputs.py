@@ -177,3 +177,46 @@ def test_early_training_schedules_are_refused_with_fixed_point(tmp_path, flag):
                           "--out", str(tmp_path / "run")], capture_output=True, text=True)
     assert out.returncode != 0 and "do not apply" in out.stderr, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+class LinearTwinCritic(torch.nn.Module):
+    """Q1 = Q2 = a . w: a critic whose action gradient is w for every state (TD3's first critic, nearly).
+    It is set on the agent after its optimisers were built, so no update moves w."""
+
+    def __init__(self, w):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.tensor(w))
+
+    def forward(self, obs, act, only_first=False):
+        return (act @ self.w).unsqueeze(0).expand(1 if only_first else 2, -1)
+
+
+def output_after_a_coherent_critic(td3: TD3Config, updates: int = 2000):
+    """docs/dead-outputs.md's mechanism in isolation: a LISAN actor of Hopper's sizes (hidden 64-64) after
+    `updates` TD3 updates whose critic pushes every state's action the same way."""
+    from lisan_deploy.training.buffer import Batch
+    from lisan_deploy.training.td3 import TD3Agent
+
+    torch.manual_seed(0)
+    actor = build_actor(preset_config("lisan", hidden=(64, 64), obs_dim=11, act_dim=3, act_limit=1.0))
+    agent = TD3Agent(actor, td3)
+    agent.critic, agent.critic_target = LinearTwinCritic([1.0, -1.0, 1.0]), LinearTwinCritic([1.0, -1.0, 1.0])
+    g = torch.Generator().manual_seed(0)
+    for _ in range(updates):
+        obs = torch.randn(td3.batch_size, 11, generator=g)
+        agent.update(Batch(obs, torch.zeros(td3.batch_size, 3), torch.zeros(td3.batch_size), obs,
+                           torch.zeros(td3.batch_size)))
+    return actor_diagnostics(actor, agent.critic, torch.randn(1000, 11, generator=g).numpy())
+
+
+def test_the_spiking_default_keeps_the_output_alive_under_a_coherent_critic():
+    """At TD3's own schedule (full actor lr 1e-4 from the first update) 1,000 actor steps leave every
+    output neuron with one spike count for every state: one action whatever the state. With the
+    training defaults of a spiking actor (the actor lr warm-up) the same updates leave it alive."""
+    from lisan_deploy.config import td3_defaults
+
+    cfg = preset_config("lisan", obs_dim=11, act_dim=3)
+    plain = output_after_a_coherent_critic(TD3Config(actor_lr=1e-4, buffer_size=100))
+    assert plain["out_constant"] == 1.0 and plain["act_std"] == 0.0
+    remedied = output_after_a_coherent_critic(TD3Config(**td3_defaults(cfg), buffer_size=100))
+    assert remedied["out_constant"] <= 0.5 and remedied["act_std"] > 0.01

@@ -8,8 +8,8 @@ import sys
 from typing import Sequence
 
 from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
-from lisan_deploy.config import (CODINGS, LATERALS, PRESETS, RESETS, SURROGATES, FineTuneMethod, TD3Config,
-                                 preset_config)
+from lisan_deploy.config import (CODINGS, LATERALS, PRESETS, RESETS, SPIKING_TD3_DEFAULTS, SURROGATES,
+                                 FineTuneMethod, TD3Config, preset_config, td3_defaults)
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
 from lisan_deploy.training.recipe import RECIPES, Recipe
@@ -49,14 +49,18 @@ ACTOR_FLAGS = {
     "obs_clip": (float, None, "clip of the normalised observation (default: 3)"),
 }
 TD3_HELP = {
-    "actor_lr": "actor learning rate", "critic_lr": "critic learning rate", "batch_size": "mini-batch size",
+    "actor_lr": f"actor learning rate (default: {SPIKING_TD3_DEFAULTS['actor_lr']:g} for a spiking actor, "
+                f"{TD3Config.actor_lr:g} for dan)",
+    "critic_lr": "critic learning rate", "batch_size": "mini-batch size",
     "gamma": "discount factor", "tau": "soft target update rate", "policy_delay": "critic updates per actor update",
     "buffer_size": "replay buffer capacity", "expl_noise": "exploration noise std (times the action limit)",
     "target_noise": "target policy smoothing noise std", "noise_clip": "clip of the target policy noise",
     "start_steps": "steps of uniformly random actions before learning starts",
     "update_after": "step from which updates happen (default: where the random actions end; PopSAN's code: 1000)",
     "update_every": "every N steps, N updates in a row (default 1; PopSAN's code: 50)",
-    "actor_lr_warmup": "updates over which the actor's learning rate rises linearly from 0 to --actor-lr (0: none)",
+    "actor_lr_warmup": "updates over which the actor's learning rate rises linearly from 0 to --actor-lr, against "
+                       "the dead output population (docs/dead-outputs.md; default: "
+                       f"{SPIKING_TD3_DEFAULTS['actor_lr_warmup']} for a spiking actor, 0 for dan; 0: none)",
     "poisson_anneal": "updates over which a pop-det actor's input is partly Poisson-coded in training, the share "
                       "falling linearly from 1 to 0 (0: deterministic from the start; evaluation and export "
                       "always see the deterministic encoder)",
@@ -235,7 +239,8 @@ def run_config(args, argv):
     if coding is not None and "--coding" not in given:
         actor_cfg = actor_cfg.replace(coding=coding)
     td3 = {f: getattr(args, f) for f in TD3_HELP}
-    td3.update({k: v for k, v in recipe.td3_defaults().items() if "--" + k.replace("_", "-") not in given})
+    for defaults in (td3_defaults(actor_cfg), recipe.td3_defaults()):  # the recipe's last: it names its lr
+        td3.update({k: v for k, v in defaults.items() if "--" + k.replace("_", "-") not in given})
     steps = getattr(args, "steps", None)
     loop = LoopConfig(env=args.env, total_steps=DEFAULT_STEPS if steps is None else steps, seed=args.seed,
                       eval_every=args.eval_every, eval_episodes=args.eval_episodes,
