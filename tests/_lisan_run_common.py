@@ -184,3 +184,19 @@ def copy_log(src, dst, *, attachment=True, metadata_changes=None, attachment_dat
         for _, channel, m in messages:
             w.add_message(cids[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
         w.finish()
+
+
+def export_untrained(tmp_path: Path, env_id: str, obs_dim: int, act_dim: int, act_limit: float, name: str):
+    """An untrained lisan actor (hidden 8-8) of `env_id`'s sizes as name.pt, exported by lisan-export
+    (--int8, one calibration episode of 10 steps, no ONNX) to name.int8.netlist.json; the export's result."""
+    import torch
+
+    from lisan_deploy.config import preset_config
+    from lisan_deploy.training.actor import build_actor
+    from lisan_deploy.training.checkpoint import actor_checkpoint, save_torch_atomic
+
+    torch.manual_seed(0)
+    actor = build_actor(preset_config("lisan", obs_dim=obs_dim, act_dim=act_dim, act_limit=act_limit, hidden=(8, 8)))
+    save_torch_atomic(actor_checkpoint(actor, env_id, 0, 0), tmp_path / f"{name}.pt")
+    return run("lisan-export", tmp_path / f"{name}.pt", "--int8", "--calibration-episodes", 1, "--max-steps", 10,
+               "--no-onnx", "--quiet", cwd=tmp_path)

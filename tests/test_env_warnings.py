@@ -4,21 +4,11 @@ still are."""
 
 import pytest
 
-from _lisan_run_common import run
+from _lisan_run_common import export_untrained, run
 
 
 def test_a_halfcheetah_command_prints_no_settotalmass_warning(tmp_path):
-    import torch
-
-    from lisan_deploy.config import preset_config
-    from lisan_deploy.training.actor import build_actor
-    from lisan_deploy.training.checkpoint import actor_checkpoint, save_torch_atomic
-
-    torch.manual_seed(0)
-    actor = build_actor(preset_config("lisan", obs_dim=17, act_dim=6, act_limit=1.0, hidden=(8, 8)))
-    save_torch_atomic(actor_checkpoint(actor, "HalfCheetah-v5", 0, 0), tmp_path / "cheetah.pt")
-    res = run("lisan-export", tmp_path / "cheetah.pt", "--int8", "--calibration-episodes", 1, "--max-steps", 10,
-              "--no-onnx", "--quiet", cwd=tmp_path)
+    res = export_untrained(tmp_path, "HalfCheetah-v5", 17, 6, 1.0, "cheetah")
     assert res.returncode == 0, res.stderr
     assert "settotalmass" not in res.stderr and "WARNING" not in res.stderr, res.stderr
     res = run("lisan-run", tmp_path / "cheetah.int8.netlist.json", "--max-steps", 5, "--no-log", "--quiet",

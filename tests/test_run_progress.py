@@ -84,18 +84,9 @@ def test_the_bar_counts_episodes_with_the_current_step_beside_it():
 
 
 def test_max_steps_not_given_says_nothing_on_an_environment_with_a_shorter_limit(tmp_path):
-    import torch
+    from _lisan_run_common import export_untrained, run
 
-    from _lisan_run_common import run
-    from lisan_deploy.config import preset_config
-    from lisan_deploy.training.actor import build_actor
-    from lisan_deploy.training.checkpoint import actor_checkpoint, save_torch_atomic
-
-    torch.manual_seed(0)
-    actor = build_actor(preset_config("lisan", obs_dim=3, act_dim=1, act_limit=2.0, hidden=(8, 8)))
-    save_torch_atomic(actor_checkpoint(actor, "Pendulum-v1", 0, 0), tmp_path / "pendulum.pt")
-    res = run("lisan-export", tmp_path / "pendulum.pt", "--int8", "--calibration-episodes", 1, "--max-steps", 20,
-              "--no-onnx", "--quiet", cwd=tmp_path)
+    res = export_untrained(tmp_path, "Pendulum-v1", 3, 1, 2.0, "pendulum")
     assert res.returncode == 0, res.stderr
     res = run("lisan-run", tmp_path / "pendulum.int8.netlist.json", "--no-log", "--json", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
