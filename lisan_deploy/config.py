@@ -176,8 +176,9 @@ PRESETS: dict[str, dict] = {
 # What a spiking actor trains with, unless told otherwise, beyond TD3's own defaults (TD3Config, the
 # paper's). PopSAN's actor learning rate, and its warm-up over the first 10,000 updates: the first
 # critic's action gradient is the same for every state, and at full speed Adam drives every output
-# neuron silent or saturated within a few hundred actor steps, for good in 6 of 10 LISAN seeds on
-# Hopper; with the warm-up none of them (docs/dead-outputs.md). `actor_lr_warmup=0` restores TD3's.
+# neuron silent or saturated within a few hundred actor steps, still dead at 40k in 6 of 10 LISAN seeds
+# on Hopper; with the warm-up in none of seeds 0-4 (docs/dead-outputs.md). `actor_lr_warmup=0`
+# restores TD3's.
 SPIKING_TD3_DEFAULTS = {"actor_lr": 1e-4, "actor_lr_warmup": 10_000}
 
 
