@@ -28,3 +28,14 @@ def _one_thread():
     if torch is not None:
         torch.set_num_threads(1)
     yield
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked slow run first, in their collected order. Under pytest-xdist a worker takes tests in this
+    order, so the long ones start while the short ones fill the other workers, instead of one of them coming
+    last and running alone on a machine whose other cores are idle. (No slow test uses a module fixture: moving
+    them splits no module's fixture.)"""
+    slow = [item for item in items if item.get_closest_marker("slow")]
+    if slow:
+        rest = [item for item in items if not item.get_closest_marker("slow")]
+        items[:] = slow + rest
