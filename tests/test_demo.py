@@ -6,9 +6,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_demo_pipeline_on_a_tiny_actor(tmp_path):
     out = tmp_path / "demo"
     r = subprocess.run([sys.executable, str(ROOT / "examples" / "demo.py"), "--checkpoint", "", "--steps", "300",

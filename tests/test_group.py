@@ -104,6 +104,7 @@ def test_seeds_cannot_join_a_single_run_nor_a_seat_resume_alone(tmp_path):
     assert res.returncode == 2 and "not both" in res.stderr
 
 
+@pytest.mark.slow
 def test_two_batched_seeds_each_learn_pendulum(tmp_path):
     # The single-seed test's configuration and threshold (tests/test_train.py: popsan, hidden and critics
     # 64-64, 1000 random steps, 7000 steps, final evaluation of 5 episodes > -400), two seeds at once

@@ -98,6 +98,7 @@ def resume_step(run_dir):
     return int(torch.load(path, weights_only=True)["step"]) if path.exists() else 0
 
 
+@pytest.mark.slow
 def test_a_killed_sweep_started_again_skips_finished_trials_and_resumes_the_others(tmp_path):
     sweep_dir = tmp_path / "sweep"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -134,6 +135,7 @@ def test_a_killed_sweep_started_again_skips_finished_trials_and_resumes_the_othe
     assert json.loads((sweep_dir / "sweep.json").read_text())["format"] == "lisan-sweep"
 
 
+@pytest.mark.slow
 def test_a_failing_trial_stops_no_other_and_is_listed(tmp_path):
     sweep_dir = tmp_path / "sweep"
     cmd = sweep_cmd(sweep_dir)
@@ -150,6 +152,7 @@ def test_a_failing_trial_stops_no_other_and_is_listed(tmp_path):
     assert "3 of 4 trials done" in out.stderr and "failed: Pendulum-v1/dan/s1" in out.stderr
 
 
+@pytest.mark.slow
 def test_a_batched_sweep_trains_each_configuration_as_one_group_in_the_report_layout(tmp_path):
     sweep_dir = tmp_path / "sweep"
     cmd = sweep_cmd(sweep_dir)
@@ -170,6 +173,7 @@ def test_a_batched_sweep_trains_each_configuration_as_one_group_in_the_report_la
     assert again.returncode == 2 and "another grid" in again.stderr
 
 
+@pytest.mark.slow
 def test_sigterm_ends_a_sweep_as_ctrl_c_does(tmp_path):
     sweep_dir = tmp_path / "sweep"
     proc = subprocess.Popen(sweep_cmd(sweep_dir), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

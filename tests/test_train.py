@@ -137,6 +137,9 @@ def test_run_files(resume_case):
 # settings (hidden 64-64, critics 64-64, 1000 random steps), final evaluation after 7000 steps:
 # DAN -132, -154, -158, -180 and popsan -106, -185, -184, -181 for seeds 0-3 (the test runs seed 0,
 # deterministically). 6000 steps were not enough for every seed (popsan seed 1: -723), so 7000 it is.
+# Shorter does not learn: 5000 steps with 500 random ones gave popsan -652, -722, -333, -442 (seeds 0-3)
+# and dan -977, -1497 (seeds 0-1), measured again on that machine while it was shared. Marked slow (they
+# run first under xdist; -m 'not slow' leaves them out).
 # Each test takes 30-70 s of one core (more while the machine is shared): no wall-time assertion.
 
 def _learn(tmp_path, preset, total, threshold):
@@ -155,9 +158,11 @@ def _learn(tmp_path, preset, total, threshold):
     assert final > threshold, f"{preset} did not learn Pendulum-v1: {untrained:.0f} -> {final:.0f}"
 
 
+@pytest.mark.slow
 def test_dan_learns_pendulum(tmp_path):
     _learn(tmp_path, "dan", total=7000, threshold=-400)
 
 
+@pytest.mark.slow
 def test_popsan_learns_pendulum(tmp_path):
     _learn(tmp_path, "popsan", total=7000, threshold=-400)
