@@ -112,7 +112,7 @@ def test_each_source_and_toolchain_builds_once_in_a_shared_cache(tmp_path):
         res = build(source, cache, **extra)
         assert res.returncode == 0, res.stderr
         assert res.stdout.split() == ["loaded", "4" if label == "b" else "3"], res.stderr
-        assert res.stderr.count("building the native spiking kernel (once per source and toolchain)") == 1, \
+        assert res.stderr.count("building the native spiking kernel (once per source and toolchain") == 1, \
             (label, res.stderr)
         first[label] = res
     folders = sorted(p for p in cache.iterdir() if p.is_dir())
