@@ -67,7 +67,7 @@ def results(tmp_path_factory):
         "train tau": (*train, "--tau", 5, "--env", "Pendulum-v1", "--out", d / "r1"),
         "train discrete": (*train, "--env", "CartPole-v1", "--out", d / "r2"),
         "resume with env": ("lisan-train", "--resume", d / "no-resume", "--env", "halfcheetah"),
-        "resume no point": ("lisan-train", "--resume", d / "no-resume"),
+        "resume no point": ("lisan-train", "--resume", d / "no-resume", "--steps", 20),  # to extend it: no state
         "resume killed early": ("lisan-train", "--resume", d / "killed-early", "--quiet"),
         "run seed": ("lisan-run", net, "--no-log", "--seed", -1),
         "run log folder": ("lisan-run", net, "--max-steps", 5, "--log", d / "a-folder"),

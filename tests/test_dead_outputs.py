@@ -209,6 +209,7 @@ def output_after_a_coherent_critic(td3: TD3Config, updates: int = 2000):
     return actor_diagnostics(actor, agent.critic, torch.randn(1000, 11, generator=g).numpy())
 
 
+@pytest.mark.slow
 def test_the_spiking_default_keeps_the_output_alive_under_a_coherent_critic():
     """At TD3's own schedule (full actor lr 1e-4 from the first update) 1,000 actor steps leave every
     output neuron with one spike count for every state: one action whatever the state. With the

@@ -41,12 +41,13 @@ def test_a_second_writer_of_a_training_folder_is_refused(tmp_path):
 
 
 def test_resuming_a_finished_run_says_it_is_complete(tmp_path):
+    """300 steps, one evaluation at the end: the run finished without a resume point after it."""
     run = tmp_path / "done"
-    assert train(*TINY, "--steps", "600", "--out", str(run)).returncode == 0
+    assert train(*TINY, "--steps", "300", "--out", str(run)).returncode == 0
     before = (run / "curve.csv").read_text()
     out = train("--resume", str(run))
     assert out.returncode == 0
-    assert out.stderr.strip().splitlines() == [f"{run} is complete: it has trained all 600 steps; nothing to resume "
+    assert out.stderr.strip().splitlines() == [f"{run} is complete: it has trained all 300 steps; nothing to resume "
                                                "(give --steps with a larger total to train it further)"]
     assert (run / "curve.csv").read_text() == before
 
@@ -54,9 +55,10 @@ def test_resuming_a_finished_run_says_it_is_complete(tmp_path):
 @pytest.mark.parametrize("seeds", [["--seeds", "0-1"]])
 def test_resuming_a_finished_group_says_it_is_complete(tmp_path, seeds):
     run = tmp_path / "group"
-    assert train(*TINY, "--steps", "600", *seeds, "--out", str(run)).returncode == 0
+    assert train(*TINY, "--steps", "600", *seeds, "--out", str(run)).returncode == 0  # resume point at 300
     out = train("--resume", str(run))
     assert out.returncode == 0 and "is complete: it has trained all 600 steps" in out.stderr, out.stderr
+    assert "resuming the group" not in out.stderr
 
 
 def test_td3_fine_tuning_inside_the_critic_warmup_warns(tmp_path):

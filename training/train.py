@@ -438,7 +438,7 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
         # starts again from step 0 (the same seed gives the same checkpoints again). A run that finished
         # without one has nothing to continue from, and starting over would replace its checkpoints.
         done = int(load_torch_file(run_dir / "latest.pt").get("step", 0))
-        if done >= run.loop.total_steps:
+        if done >= run.loop.total_steps and total_steps is not None and total_steps > done:
             raise LisanError(f"{run_dir} finished at step {done} without a resume point (resume.pt): nothing to "
                              "continue; start a new run in another folder")
     if total_steps is not None:
