@@ -31,6 +31,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .evaluate import population_shares
+
 DIAGNOSTIC_FIELDS = ("out_never", "out_always", "out_dead_neurons", "out_constant", "out_v_mean", "out_v_std", "out_ff_mean",
                      "out_ff_std", "dec_w_abs", "dec_b_abs", "act_std", "act_at_limit", "grad_actor", "grad_out",
                      "grad_in", "dqda_norm", "dqda_agreement", "dqda_outward")
@@ -65,14 +67,12 @@ def _spike_statistics(actor, raw: torch.Tensor) -> dict[str, float]:
         out[f"l{l}_in_window"] = float((volts - cfg.threshold).abs().lt(cfg.surrogate_window).double().mean())
         out[f"l{l}_rate"] = float(spikes.mean())
     spikes, volts = trace["spikes"][-1], trace["volts"][-1]
-    rate = spikes.mean(dim=(0, 1))
-    counts = spikes.sum(0)  # (n, N)
+    never, always, constant = population_shares(spikes)
     below = trace["spikes"][-2] if len(trace["spikes"]) > 1 else trace["encoder"]
     drive = actor.layers[-1].feedforward(below)
     actions = trace["action"]
     out.update(
-        out_never=float((rate == 0).double().mean()), out_always=float((rate == 1).double().mean()),
-        out_constant=float((counts == counts[:1]).all(0).double().mean()),
+        out_never=never, out_always=always, out_constant=constant,
         out_v_mean=float(volts.mean()), out_v_std=float(volts.std()),
         out_ff_mean=float(drive.mean()), out_ff_std=float(drive.std()),
         dec_w_abs=float(actor.decoder.weight.abs().mean()), dec_b_abs=float(actor.decoder.bias.abs().mean()),

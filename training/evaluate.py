@@ -61,6 +61,12 @@ def output_saturation(actor: torch.nn.Module, obs: np.ndarray) -> tuple[float, f
         return None
     with torch.random.fork_rng():
         spikes = actor.trace(torch.as_tensor(obs, dtype=torch.float32))["spikes"][-1]  # (T, n, N)
+    return population_shares(spikes)
+
+
+def population_shares(spikes: torch.Tensor) -> tuple[float, float, float]:
+    """Of a layer's (T, n, N) spikes over n inputs: the shares of its N neurons that never fire, that fire
+    at every timestep, and whose spike count is the same for every input."""
     rate = spikes.mean(dim=(0, 1))
     counts = spikes.sum(0)
     constant = (counts == counts[:1]).all(0)
