@@ -92,13 +92,8 @@ def build_float_onnx(spec: FloatActorSpec | FloatMLPSpec) -> onnx.ModelProto:
             s = g.op("Cast", g.op("Greater", v, vth), to=FLOAT)
             spikes.append(s)
         inputs = spikes
-        axis0 = g.const(np.array([0], np.int64))
-        g.output(g.op("Concat", *[g.op("Unsqueeze", x, axis0) for x in spikes], axis=0), f"spikes_{li}", FLOAT,
-                 [T, "batch", len(layer.bias)])
-    counts = inputs[0]
-    for s in inputs[1:]:
-        counts = g.op("Add", counts, s)
-    rates = g.op("Reshape", g.op("Div", counts, g.const(_f32(T))),
+        g.output(g.stack(spikes), f"spikes_{li}", FLOAT, [T, "batch", len(layer.bias)])
+    rates = g.op("Reshape", g.op("Div", g.sum(inputs), g.const(_f32(T))),
                  g.const(np.array([-1, cfg.act_dim, cfg.decoder_pop], np.int64)))
     pre = g.op("Add", g.op("ReduceSum", g.op("Mul", rates, g.const(_f32(spec.dec_weight), "dec_w")),
                            g.const(np.array([-1], np.int64)), keepdims=0), g.const(_f32(spec.dec_bias), "dec_b"))

@@ -50,6 +50,18 @@ class GraphBuilder:
         self.nodes.append(helper.make_node(op_type, list(inputs), [out], **attrs))
         return out
 
+    def stack(self, values: list[str]) -> str:
+        """The values stacked along a new leading axis (Unsqueeze each at axis 0, then Concat)."""
+        axis0 = self.const(np.array([0], np.int64))
+        return self.op("Concat", *[self.op("Unsqueeze", v, axis0) for v in values], axis=0)
+
+    def sum(self, values: list[str]) -> str:
+        """The elementwise sum of the values, as a chain of Add nodes from the first (the first itself alone)."""
+        total = values[0]
+        for v in values[1:]:
+            total = self.op("Add", total, v)
+        return total
+
     def model(self, doc: str = "", metadata: dict | None = None) -> onnx.ModelProto:
         graph = helper.make_graph(self.nodes, self.name, self.inputs, self.outputs, self.initializers)
         model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
