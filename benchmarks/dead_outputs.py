@@ -80,7 +80,7 @@ def last_step(run_dir: Path) -> int:
 
 def train_seed(run_dir: str, seed: int, flags: list[str], steps: int, observe_every: int = 500) -> int:
     """Train (or resume) one seed's run folder to `steps`, recording diagnostics. Runs in a worker."""
-    from lisan_deploy.training.cli import build_parser, prepare
+    from lisan_deploy.cli.train import build_parser, prepare
 
     run_dir = Path(run_dir)
     if last_step(run_dir) >= steps:

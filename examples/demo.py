@@ -49,15 +49,15 @@ def main() -> int:
     out = Path(args.out)
     t0 = time.perf_counter()
 
-    from lisan_deploy.exporters.cli import main as export_main
+    from lisan_deploy.cli.export import main as export_main
     from lisan_deploy.exporters.verify import FloatReference, verify
-    from lisan_deploy.exporters.verify import main as verify_main
+    from lisan_deploy.cli.verify import main as verify_main
     from lisan_deploy.netlist import load_netlist
-    from lisan_deploy.runtime.cli import main as run_cli
-    from lisan_deploy.runtime.energy_cli import main as energy_main
-    from lisan_deploy.runtime.inspect_cli import main as inspect_main
+    from lisan_deploy.cli.run import main as run_cli
+    from lisan_deploy.cli.energy import main as energy_main
+    from lisan_deploy.cli.inspect import main as inspect_main
     from lisan_deploy.runtime.mcap_read import read_run_log
-    from lisan_deploy.training.cli import main as train_main
+    from lisan_deploy.cli.train import main as train_main
 
     if args.checkpoint or (args.checkpoint is None and SHIPPED.exists()):
         ckpt = Path(args.checkpoint) if args.checkpoint else SHIPPED
@@ -102,7 +102,7 @@ def main() -> int:
     from lisan_deploy.energy import ENERGY_MODELS
     from lisan_deploy.rollout import episode_returns
     from lisan_deploy.stats import compare_returns, format_comparison
-    from lisan_deploy.runtime.energy_cli import measured_counts, report
+    from lisan_deploy.runtime.energy_report import measured_counts, report
 
     log = read_run_log(log_path)
     net = load_netlist(netlist)

@@ -1,4 +1,4 @@
-"""`lisan-verify`: replay a lisan-run log through the float actor and report how far the deployment drifts.
+"""Replay a closed-loop log through the float actor and measure how far the deployment drifts (`lisan-verify`).
 
 The float reference is the actor checkpoint (torch) or an ONNX model whose outputs are `action` and
 `spikes_<l>` per layer (the float ONNX of `lisan-export`, or any model of the same interface).
@@ -6,49 +6,14 @@ The float reference is the actor checkpoint (torch) or an ONNX model whose outpu
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
+from contextlib import nullcontext
 from pathlib import Path
-from typing import Sequence
+from typing import Callable
 
 import numpy as np
 
-from lisan_deploy.atomic import check_writable
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, fraction_or_percent, real, run_main
 from lisan_deploy.errors import LisanError, shorten
 from lisan_deploy.runtime.raster import unpack_layer
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-verify",
-        description="Replay the observations of a lisan-run MCAP log through the float actor and report spike "
-                    "agreement per layer and per timestep, firing rates, action error and (with --closed-loop) the "
-                    "float actor's return on the same seeds. Exits 1 when a threshold is violated.",
-        epilog=examples("lisan-verify run.mcap --against model.pt --closed-loop --min-spike-agreement 0.95 "
-                        "--max-action-error 0.05",
-                        "lisan-verify run.mcap --against model.int8.onnx --plot verify.png   # exact: 100.00 %"),
-        formatter_class=HelpFormatter)
-    add_version(p)
-    p.add_argument("log", help="MCAP log written by lisan-run")
-    p.add_argument("--against", required=True, help="float model: actor checkpoint (.pt) or ONNX model (.onnx)")
-    p.add_argument("--min-spike-agreement", type=fraction_or_percent, default=None,
-                   help="fail (exit 1) if any layer's spike agreement is below this: a fraction (0.95) or a percent "
-                        "(95 or 95%%, as the report shows it; a value above 1 is a percent)")
-    p.add_argument("--max-action-error", type=real(0.0), default=None,
-                   help="fail (exit 1) if the mean absolute action error exceeds this")
-    p.add_argument("--any-checkpoint", action="store_true",
-                   help="compare against a checkpoint other than the one the netlist was exported from "
-                        "(same sizes), instead of refusing it")
-    p.add_argument("--closed-loop", action="store_true",
-                   help="also run the float actor on the log's seeds and compare returns")
-    p.add_argument("--plot", default=None, help="write a PNG: actions over time, one step's rasters, agreement")
-    p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.add_argument("--quiet", action="store_true",
-                   help="no report and no progress bars: only FAIL lines, the plot's path and errors (the exit code "
-                        "is unchanged); progress bars are drawn on stderr only where it is a terminal")
-    return p
 
 
 def check_onnx_sizes(path: Path, session, netlist) -> None:
@@ -86,6 +51,10 @@ def original_checkpoint(netlist, log_path: Path | None) -> str:
     return f"a file named {name} (not found beside the log or its netlist)"
 
 
+class NotTheExportedCheckpoint(LisanError):
+    """The reference checkpoint is not the one the netlist was exported from (its content differs)."""
+
+
 class FloatReference:
     """obs (B, obs_dim) -> (action (B, A), [spikes (T, B, N) per layer]). `kind` names what it is, for the
     report's columns: "float" or "bit-true" (a checkpoint, float or fixed-point), "integer ONNX" or "ONNX"."""
@@ -121,10 +90,10 @@ class FloatReference:
             given = file_sha256(path) if exported_from else None
             if not any_checkpoint and exported_from and given != exported_from:
                 original = original_checkpoint(netlist, log_path)
-                raise LisanError(f"{path} is not the checkpoint the log's netlist was exported from: "
+                raise NotTheExportedCheckpoint(f"{path} is not the checkpoint the log's netlist was exported from: "
                                  f"{path.resolve()} (sha256 {given[:12]}, train step {ckpt.get('step', '?')}) "
                                  f"against {original} (sha256 {exported_from[:12]}, train step "
-                                 f"{netlist.provenance.get('train_step', '?')}); --any-checkpoint compares anyway")
+                                 f"{netlist.provenance.get('train_step', '?')})")
             cfg = self.actor.config
             if cfg.architecture != "spiking":
                 raise LisanError(f"{path}: a {cfg.preset} actor has no spikes to compare")
@@ -259,106 +228,98 @@ def plot_report(report: dict, log, path: str, reference: "FloatReference", min_a
     save_figure(fig, path, dpi=110)
 
 
-def progress_bars(quiet: bool):
-    """tqdm with this command's settings: on stderr, drawn only where it is a terminal, never with --quiet or
-    --json."""
-    from functools import partial
-
-    from tqdm import tqdm
-
-    return partial(tqdm, file=sys.stderr, disable=True if quiet else None, mininterval=0.5, leave=False)
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.plot:
-        check_writable(args.plot)
+def no_bars(**_):
+    """A progress-bar factory (tqdm's keywords: total, unit, desc) that draws nothing."""
+    return nullcontext(_NoBar())
+
+
+def verify_run(log, against: str | Path, any_checkpoint: bool = False, closed_loop: bool = False,
+               bars: Callable = no_bars) -> tuple[dict, dict, FloatReference]:
+    """Replay `log` (a `RunLog` of lisan-run) through the float model at `against` (an actor checkpoint
+    or an ONNX model): spike agreement per layer and timestep, rates and action error; with
+    `closed_loop`, also the reference's returns on the log's seeds. Returns the JSON-ready report, the
+    replay's arrays (for `plot_report`) and the reference. `bars(total=, unit=, desc=)`: a progress bar
+    (tqdm-like context manager) per stage."""
     from lisan_deploy.netlist import Netlist
-    from lisan_deploy.runtime.mcap_read import read_run_log
 
-    bars = progress_bars(args.quiet or args.json)
-    log_path = Path(args.log)
-    with bars(total=log_path.stat().st_size if log_path.is_file() else 0, unit="B", unit_scale=True,
-              desc="reading the log") as bar:
-        log = read_run_log(args.log, progress=lambda offset: bar.update(offset - bar.n))
-    log.require_lisan()
-    if not log.complete:  # the report stands on what was recovered; the exit code is that of the checks
-        print(f"lisan-verify: warning: {log.truncated_note()}", file=sys.stderr)
     doc, chash = log.checked_netlist()
     try:
         netlist = Netlist.from_dict(doc)
     except LisanError as exc:
-        raise LisanError(f"{args.log}: attached netlist: {exc}") from None
-    ref_path = Path(args.against)
+        raise LisanError(f"{log.path}: attached netlist: {exc}") from None
+    ref_path = Path(against)
     if not ref_path.is_file():
         raise LisanError(f"float model not found: {ref_path}")
-    reference = FloatReference(ref_path, netlist, args.any_checkpoint, log_path=Path(args.log))
+    reference = FloatReference(ref_path, netlist, any_checkpoint, log_path=Path(log.path))
     steps = min(len(log.topic("/step")), len(log.topic("/spikes")))
     with bars(total=steps, unit="step", desc=f"replaying through {ref_path.name}") as bar:
-        report = verify(log, reference, progress=bar.update)
-    out = {"log": args.log, "against": str(ref_path), "reference": reference.kind, "netlist_content_hash": chash,
-           "complete_log": log.complete,
-           "steps": report["steps"], "layers": report["layers"],
-           "action_error_mean": report["action_error_mean"], "action_error_max": report["action_error_max"]}
-    if args.closed_loop:
-        from lisan_deploy.rollout import episode_returns
+        replay = verify(log, reference, progress=bar.update)
+    out = {"log": str(log.path), "against": str(ref_path), "reference": reference.kind, "netlist_content_hash": chash,
+           "complete_log": log.complete, "steps": replay["steps"], "layers": replay["layers"],
+           "action_error_mean": replay["action_error_mean"], "action_error_max": replay["action_error_max"]}
+    if closed_loop:
+        out.update(closed_loop_returns(log, netlist, reference, bars))
+    return out, replay, reference
 
-        episodes = log.topic("/episode")
-        seeds = [e["seed"] for e in episodes]
-        max_steps = int(log.run_metadata.get("max_steps", 1000))
-        env_id = log.run_metadata.get("env_id", netlist.provenance["env_id"])
-        with bars(total=len(seeds), unit="episode", desc=f"closed loop, {ref_path.name}") as bar:
-            float_returns = episode_returns(reference.policy(), env_id, seeds, max_steps,
-                                            on_episode=lambda *_: bar.update(1))
-        out["closed_loop"] = [{"seed": s, "logged_return": e["return"], "float_return": float(r)}
-                              for s, e, r in zip(seeds, episodes, float_returns)]
-        if episodes:
-            from lisan_deploy.stats import compare_returns
 
-            out["closed_loop_statistics"] = compare_returns([e["return"] for e in episodes], float_returns)
+def closed_loop_returns(log, netlist, reference: FloatReference, bars: Callable = no_bars) -> dict:
+    """The reference's returns on the seeds of the log's episodes, paired with the logged returns."""
+    from lisan_deploy.rollout import episode_returns
+    from lisan_deploy.stats import compare_returns
+
+    episodes = log.topic("/episode")
+    seeds = [e["seed"] for e in episodes]
+    max_steps = int(log.run_metadata.get("max_steps", 1000))
+    env_id = log.run_metadata.get("env_id", netlist.provenance["env_id"])
+    with bars(total=len(seeds), unit="episode", desc=f"closed loop, {reference.path.name}") as bar:
+        float_returns = episode_returns(reference.policy(), env_id, seeds, max_steps,
+                                        on_episode=lambda *_: bar.update(1))
+    out = {"closed_loop": [{"seed": s, "logged_return": e["return"], "float_return": float(r)}
+                           for s, e, r in zip(seeds, episodes, float_returns)]}
+    if episodes:
+        out["closed_loop_statistics"] = compare_returns([e["return"] for e in episodes], float_returns)
+    return out
+
+
+def threshold_failures(out: dict, min_spike_agreement: float | None = None,
+                       max_action_error: float | None = None) -> list[str]:
+    """One line per violated threshold: the worst layer's spike agreement (a fraction), the mean action error."""
     failures = []
     worst = min(out["layers"], key=lambda r: r["agreement"])
-    if args.min_spike_agreement is not None and worst["agreement"] < args.min_spike_agreement:
+    if min_spike_agreement is not None and worst["agreement"] < min_spike_agreement:
         failures.append(f"spike agreement of {worst['layer']} {worst['agreement']:.4f} ({100 * worst['agreement']:.2f} %) "
-                        f"< {args.min_spike_agreement:g} ({100 * args.min_spike_agreement:g} %)")
-    if args.max_action_error is not None and out["action_error_mean"] > args.max_action_error:
-        failures.append(f"mean action error {out['action_error_mean']:.4f} > {args.max_action_error}")
-    out["failures"] = failures
-    if args.json:
-        print(json.dumps(out, indent=2))
-    elif args.quiet:
-        for f in failures:
-            print(f"FAIL: {f}")
-    else:
-        print(f"{args.log}: {out['steps']} steps against {ref_path.name} (netlist {chash[:19]})")
-        # The columns are named after what they compare: the log's spikes (the deployed netlist's) and the
-        # reference's, a float or bit-true actor or an ONNX model.
-        ref_col = f"rate {reference.kind}"
-        w = max(11, len(ref_col) + 2)
-        print(f"{'layer':<10}{'agreement':>11}{'rate log':>10}{ref_col:>{w}}   per timestep")
-        for r in out["layers"]:
-            per_t = " ".join(f"{100 * a:.2f}" for a in r["agreement_per_timestep"])
-            print(f"{r['layer']:<10}{100 * r['agreement']:>10.2f}%{r['rate_int']:>10.4f}{r['rate_float']:>{w}.4f}   {per_t}")
-        print(f"action error: mean {out['action_error_mean']:.5f}, max {out['action_error_max']:.5f}")
-        for c in out.get("closed_loop", []):
-            print(f"seed {c['seed']}: logged (fixed point) return {c['logged_return']:.1f}, {reference.kind} return "
-                  f"{c['float_return']:.1f}")
-        if "closed_loop_statistics" in out:
-            from lisan_deploy.stats import format_comparison
-
-            print(format_comparison(out["closed_loop_statistics"], "fixed point", reference.kind))
-        for f in failures:
-            print(f"FAIL: {f}")
-    if args.plot:
-        plot_report(report, log, args.plot, reference, args.min_spike_agreement, out.get("closed_loop_statistics"))
-        if not args.json:
-            print(f"plot: {args.plot}")
-    return 1 if failures else 0
+                        f"< {min_spike_agreement:g} ({100 * min_spike_agreement:g} %)")
+    if max_action_error is not None and out["action_error_mean"] > max_action_error:
+        failures.append(f"mean action error {out['action_error_mean']:.4f} > {max_action_error}")
+    return failures
 
 
-def entry() -> int:
-    return run_main("lisan-verify", main)
+def format_verification(out: dict) -> str:
+    """The report as a table: per layer agreement and rates (the log's and the reference's), action error,
+    closed-loop returns."""
+    from lisan_deploy.stats import format_comparison
 
-
-if __name__ == "__main__":
-    sys.exit(entry())
+    kind = out["reference"]
+    lines = [f"{out['log']}: {out['steps']} steps against {Path(out['against']).name} "
+             f"(netlist {out['netlist_content_hash'][:19]})"]
+    # The columns are named after what they compare: the log's spikes (the deployed netlist's) and the
+    # reference's, a float or bit-true actor or an ONNX model.
+    ref_col = f"rate {kind}"
+    w = max(11, len(ref_col) + 2)
+    lines.append(f"{'layer':<10}{'agreement':>11}{'rate log':>10}{ref_col:>{w}}   per timestep")
+    for r in out["layers"]:
+        per_t = " ".join(f"{100 * a:.2f}" for a in r["agreement_per_timestep"])
+        lines.append(f"{r['layer']:<10}{100 * r['agreement']:>10.2f}%{r['rate_int']:>10.4f}{r['rate_float']:>{w}.4f}"
+                     f"   {per_t}")
+    lines.append(f"action error: mean {out['action_error_mean']:.5f}, max {out['action_error_max']:.5f}")
+    for c in out.get("closed_loop", []):
+        lines.append(f"seed {c['seed']}: logged (fixed point) return {c['logged_return']:.1f}, {kind} return "
+                     f"{c['float_return']:.1f}")
+    if "closed_loop_statistics" in out:
+        lines.append(format_comparison(out["closed_loop_statistics"], "fixed point", kind))
+    return "\n".join(lines)

@@ -60,9 +60,13 @@ def load_energy_model(name_or_path: str) -> dict:
     """A named model, or a JSON file with the same keys (validated: numbers >= 0, a citation)."""
     if name_or_path in ENERGY_MODELS:
         return ENERGY_MODELS[name_or_path]
-    path = Path(name_or_path)
+    path, names = Path(name_or_path), ", ".join(ENERGY_MODELS)
+    if path.is_dir():
+        raise LisanError(f"energy model {path} is a folder: give a JSON file or one of {names}")
     if not path.is_file():
-        raise LisanError(f"unknown energy model {name_or_path!r}: use {', '.join(ENERGY_MODELS)} or a JSON file")
+        if path.suffix or len(path.parts) > 1:  # meant as a file
+            raise LisanError(f"energy model file not found: {path} (or name one of {names})")
+        raise LisanError(f"unknown energy model {name_or_path!r}: use {names} or a JSON file")
     try:
         model = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:

@@ -159,7 +159,7 @@ def test_atomic_writes_name_the_users_path(tmp_path):
 
 
 def test_import_statistics_must_be_finite(tmp_path):
-    from lisan_deploy.training.import_cli import load_stats
+    from lisan_deploy.cli.import_ import load_stats
 
     path = tmp_path / "stats.json"
     path.write_text(json.dumps({"mean": [0.0, float("nan")], "var": [1.0, 1.0]}))

@@ -140,7 +140,7 @@ def test_no_compiler_is_one_line(tmp_path_factory, tmp_path):
     ex = exported(tmp_path_factory)
     empty = tmp_path / "bin"
     empty.mkdir()  # a PATH with no compiler on it
-    res = subprocess.run([sys.executable, "-m", "lisan_deploy.runtime.cli", str(ex.netlist), "--backend", "c",
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.run", str(ex.netlist), "--backend", "c",
                           "--no-log", "--max-steps", "5"], capture_output=True, text=True, cwd=tmp_path,
                          env={"PATH": str(empty), "HOME": str(tmp_path), "CC": ""})
     assert_one_line_error(res, "lisan-run", "needs a C compiler")
@@ -157,7 +157,7 @@ def test_no_code_for_a_netlist_whose_bounds_do_not_prove_int32(tmp_path):
 
 def test_lisan_export_c_writes_a_source_that_includes_its_header(tmp_path_factory, tmp_path):
     ex = exported(tmp_path_factory)
-    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(ex.ckpt), "--int8", "--c", "--no-onnx",
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.export", str(ex.ckpt), "--int8", "--c", "--no-onnx",
                           "--out-dir", str(tmp_path), "--quiet", "--calibration-episodes", "1", "--max-steps", "20"],
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
@@ -177,7 +177,7 @@ def test_cc_naming_no_compiler_is_refused_and_no_compiler_uses_the_cached_build(
     def lisan_run(path, cc, log=None):
         env = {"PATH": path, "HOME": str(tmp_path), "CC": cc, "LISAN_C_CACHE": str(cache)}
         out = ["--log", str(log), "--json"] if log else ["--no-log"]
-        return subprocess.run([sys.executable, "-m", "lisan_deploy.runtime.cli", str(ex.netlist), "--env", "hopper",
+        return subprocess.run([sys.executable, "-m", "lisan_deploy.cli.run", str(ex.netlist), "--env", "hopper",
                                "--backend", "c", "--max-steps", "20", *out], capture_output=True, text=True,
                               cwd=tmp_path, env=env)
 

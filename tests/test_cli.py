@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def lisan_train(*args, cwd):
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                OMP_NUM_THREADS="1")
-    return subprocess.run([sys.executable, "-m", "lisan_deploy.training.cli", *args], cwd=cwd, env=env,
+    return subprocess.run([sys.executable, "-m", "lisan_deploy.cli.train", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=240)
 
 
@@ -125,7 +125,7 @@ def test_in_process_matches_flags():
     import dataclasses
 
     from lisan_deploy.config import ActorConfig
-    from lisan_deploy.training.cli import ACTOR_FLAGS, build_parser
+    from lisan_deploy.cli.train import ACTOR_FLAGS, build_parser
 
     fields = {f.name for f in dataclasses.fields(ActorConfig)}
     assert set(ACTOR_FLAGS) <= fields

@@ -160,7 +160,7 @@ def test_bad_remedy_flags_are_one_line(tmp_path, argv, fragment):
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "lisan_deploy.training.cli", "--env", "Pendulum-v1", "--steps", "10",
+    out = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.train", "--env", "Pendulum-v1", "--steps", "10",
                           "--out", str(tmp_path / "run"), *argv], capture_output=True, text=True)
     assert out.returncode != 0 and fragment in out.stderr, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr
@@ -172,7 +172,7 @@ def test_early_training_schedules_are_refused_with_fixed_point(tmp_path, flag):
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "lisan_deploy.training.cli", "--fixed-point", "8", "--init",
+    out = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.train", "--fixed-point", "8", "--init",
                           "examples/hopper-lisan/actor.pt", flag, "100", "--steps", "10",
                           "--out", str(tmp_path / "run")], capture_output=True, text=True)
     assert out.returncode != 0 and "do not apply" in out.stderr, out.stderr

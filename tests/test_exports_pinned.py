@@ -21,7 +21,7 @@ import numpy as np
 import onnx
 import pytest
 
-from lisan_deploy.exporters.cli import main as export_main
+from lisan_deploy.cli.export import main as export_main
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "exports.json"

@@ -17,7 +17,7 @@ import torch
 from _lisan_run_common import assert_one_line_error
 from test_train import assert_same_weights, pendulum_run, weights
 from lisan_deploy.training.checkpoint import checkpoint_fixed_point, load_actor, load_torch_file
-from lisan_deploy.training.cli import main as train_main
+from lisan_deploy.cli.train import main as train_main
 from lisan_deploy.training.finetune import load_source
 from lisan_deploy.training.train import resume_run, start_run
 
@@ -110,7 +110,7 @@ def test_td3_target_integers_follow_the_target_actor():
 
 def test_export_of_a_fine_tuned_checkpoint_is_its_integer_actor(source, tmp_path):
     out = fine_tune(tmp_path / "ft", source["actor"], "--fixed-point", "6", "--steps", "400", "--actor-lr", "1e-3")
-    from lisan_deploy.exporters.cli import main as export_main
+    from lisan_deploy.cli.export import main as export_main
     from lisan_deploy.netlist import load_netlist
     from lisan_deploy.training.bit_true import BitTrueActor
 
@@ -128,8 +128,8 @@ def test_export_of_a_fine_tuned_checkpoint_is_its_integer_actor(source, tmp_path
     want = Engine(net).run(obs).action
     assert np.array_equal(BitTrueActor(actor, fp)(torch.as_tensor(obs)).detach().numpy(), want)
     # the closed loop, logged, verified against the checkpoint: exact
-    from lisan_deploy.exporters.verify import main as verify_main
-    from lisan_deploy.runtime.cli import main as run_main
+    from lisan_deploy.cli.verify import main as verify_main
+    from lisan_deploy.cli.run import main as run_main
 
     log = tmp_path / "run.mcap"
     assert run_main([str(out / "latest.int6.netlist.json"), "--env", "Pendulum-v1", "--episodes", "2", "--max-steps",
@@ -164,7 +164,7 @@ def test_td3_from_a_bare_actor_warms_the_critics_first(source, tmp_path):
 def test_td3_from_a_run_directory_continues_its_critics_and_buffer(source):
     src = load_source(source["run"])
     state = src.state
-    from lisan_deploy.training.cli import build_parser, start_fine_tune
+    from lisan_deploy.cli.train import build_parser, start_fine_tune
 
     args = build_parser().parse_args(["--fixed-point", "8", "--init", str(source["run"]), "--fine-tune", "td3",
                                       "--steps", "200", "--out", str(source["run"].parent / "from-run")])
@@ -200,7 +200,7 @@ def test_bad_fine_tuning_input_is_one_line_and_writes_nothing(source, tmp_path):
         "actor-flag": (["--fixed-point", "8", "--init", str(source["actor"]), "--hidden", "8", "8"], "--hidden"),
         "other-env": (["--fixed-point", "8", "--init", str(source["actor"]), "--env", "hopper"], "Pendulum-v1"),
     }
-    procs = {name: subprocess.run([sys.executable, "-m", "lisan_deploy.training.cli", *argv, "--out", str(tmp_path / name),
+    procs = {name: subprocess.run([sys.executable, "-m", "lisan_deploy.cli.train", *argv, "--out", str(tmp_path / name),
                                    "--steps", "200"], capture_output=True, text=True, timeout=120)
              for name, (argv, _) in cases.items()}
     for name, (_, fragment) in cases.items():
@@ -211,7 +211,7 @@ def test_bad_fine_tuning_input_is_one_line_and_writes_nothing(source, tmp_path):
             assert_one_line_error(procs[name], "lisan-train", fragment)
         assert not (tmp_path / name).exists(), name
     # export: a width other than the checkpoint's own
-    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(fixed / "latest.pt"), "--bits", "4",
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.export", str(fixed / "latest.pt"), "--bits", "4",
                           "--out-dir", str(tmp_path / "export")], capture_output=True, text=True, timeout=120)
     assert_one_line_error(res, "lisan-export", "fine-tuned at 8 bits")
     assert not (tmp_path / "export").exists()

@@ -10,7 +10,7 @@ import sys
 import pytest
 import torch
 
-from lisan_deploy.training.cli import main
+from lisan_deploy.cli.train import main
 from lisan_deploy.training.group import NEXT, resume_group
 
 TINY = ["--env", "Pendulum-v1", "--start-steps", "300", "--eval-every", "400", "--eval-episodes", "1",
@@ -78,7 +78,7 @@ def test_an_interrupted_commit_is_finished_and_an_uncommitted_one_discarded(tmp_
 
 
 def run_cli(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "lisan_deploy.training.cli", *map(str, args)], cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "lisan_deploy.cli.train", *map(str, args)], cwd=cwd,
                           capture_output=True, text=True)
 
 

@@ -15,7 +15,7 @@ import torch
 
 from lisan_deploy.errors import LisanError
 from lisan_deploy.training.checkpoint import load_actor
-from lisan_deploy.training.import_cli import load_stats
+from lisan_deploy.cli.import_ import load_stats
 from lisan_deploy.training.popsan_import import actor_from_popsan
 
 POPSAN = Path(__file__).resolve().parents[2] / "shared" / "external" / "popsan-halfcheetah"
@@ -81,7 +81,7 @@ def test_key_mapping_keeps_every_weight():
 @pytest.mark.skipif(not POPSAN.is_dir(), reason="../shared/external/popsan-halfcheetah not present")
 def test_cli_on_the_real_popsan_actor(tmp_path):
     out = tmp_path / "popsan.pt"
-    r = subprocess.run([sys.executable, "-m", "lisan_deploy.training.import_cli", "popsan", str(POPSAN / "actor_state_dict.pt"),
+    r = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.import_", "popsan", str(POPSAN / "actor_state_dict.pt"),
                         "--stats", str(POPSAN / "obs_normalization.json"), "--env", "halfcheetah", "--out", str(out)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -92,7 +92,7 @@ def test_cli_on_the_real_popsan_actor(tmp_path):
     assert np.allclose(actor.obs_norm.mean.numpy(), np.float32(stats["mean"]))
     evil = tmp_path / "evil.p"
     evil.write_bytes(pickle.dumps([Evil(), 1]))
-    r = subprocess.run([sys.executable, "-m", "lisan_deploy.training.import_cli", "popsan", str(POPSAN / "actor_state_dict.pt"),
+    r = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.import_", "popsan", str(POPSAN / "actor_state_dict.pt"),
                         "--stats", str(evil), "--env", "halfcheetah", "--out", str(tmp_path / "x.pt")],
                        capture_output=True, text=True)
     lines = [l for l in r.stderr.splitlines() if l.strip() and "WARNING" not in l]

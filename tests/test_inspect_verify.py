@@ -217,8 +217,8 @@ def _path(bad, runs, name):
 
 
 def call(capsys, prog, argv):
-    from lisan_deploy.exporters import verify
-    from lisan_deploy.runtime import inspect_cli
+    from lisan_deploy.cli import verify
+    from lisan_deploy.cli import inspect as inspect_cli
 
     main = {"lisan-inspect": inspect_cli.main, "lisan-verify": verify.main}[prog]
     capsys.readouterr()

@@ -90,7 +90,7 @@ def test_what_nir_cannot_carry_is_refused_in_one_line(tmp_path):
         nir_graph(make_actor("popsan", coding="pop"))
     with pytest.raises(LisanError, match="subtractive"):
         NirPolicy(nir_graph(make_actor("popsan-sr")), "snntorch")
-    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli",
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.export",
                           str(ROOT / "examples/hopper-lisan-int8/actor.pt"), "--nir", "--out-dir", str(tmp_path)],
                          capture_output=True, text=True)
     assert_one_line_error(res, "lisan-export", "fixed-point checkpoint")
@@ -98,7 +98,7 @@ def test_what_nir_cannot_carry_is_refused_in_one_line(tmp_path):
 
 
 def test_lisan_export_nir_writes_the_graph(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(ROOT / "examples/hopper-popsan/actor.pt"),
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.export", str(ROOT / "examples/hopper-popsan/actor.pt"),
                           "--nir", "--out-dir", str(tmp_path)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert str(tmp_path / "actor.nir") in res.stdout and (tmp_path / "actor.float.onnx").is_file()
@@ -155,7 +155,7 @@ def test_a_known_inexact_client_is_reported_as_such(hopper_obs):
 
 
 def test_nir_of_a_dan_checkpoint_is_one_line(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "lisan_deploy.exporters.cli", str(ROOT / "examples/hopper-dan/actor.pt"),
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.export", str(ROOT / "examples/hopper-dan/actor.pt"),
                           "--nir", "--out-dir", str(tmp_path)], capture_output=True, text=True)
     assert_one_line_error(res, "lisan-export", "is a DAN actor", "NIR here carries spiking layers",
                           "without --nir writes its float ONNX model")

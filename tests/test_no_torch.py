@@ -23,7 +23,7 @@ def test_lisan_run_without_torch(tmp_path):
     path = tmp_path / "a.int8.netlist.json"
     save_netlist(build_netlist(spec_from_actor(actor), 8, {"preset": "lisan", "env_id": "Hopper-v5"}), path)
     code = BLOCK_TORCH + (
-        "from lisan_deploy.runtime.cli import main\n"
+        "from lisan_deploy.cli.run import main\n"
         f"raise SystemExit(main([{str(path)!r}, '--max-steps', '20', '--json', '--log', {str(tmp_path / 'r.mcap')!r}]))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -33,8 +33,8 @@ def test_lisan_run_without_torch(tmp_path):
         "import torch\n")  # the block itself works: importing torch fails
     assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode != 0
     code = BLOCK_TORCH + (
-        "from lisan_deploy.runtime.inspect_cli import main as inspect\n"
-        "from lisan_deploy.runtime.energy_cli import main as energy\n"
+        "from lisan_deploy.cli.inspect import main as inspect\n"
+        "from lisan_deploy.cli.energy import main as energy\n"
         f"assert inspect([{str(tmp_path / 'r.mcap')!r}, '--json']) == 0\n"
         f"assert energy([{str(path)!r}, '--log', {str(tmp_path / 'r.mcap')!r}, '--control-rate', '125', '--json']) == 0\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -43,7 +43,7 @@ def test_lisan_run_without_torch(tmp_path):
 
 def test_lisan_report_without_torch(tmp_path):
     code = BLOCK_TORCH + (
-        "from lisan_deploy.report.cli import main\n"
+        "from lisan_deploy.cli.report import main\n"
         f"raise SystemExit(main(['--neurons', {str(tmp_path / 'fig2.png')!r}]))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -53,12 +53,12 @@ def test_lisan_report_without_torch(tmp_path):
 def test_train_and_export_answer_help_version_and_bad_flags_without_torch_or_onnx():
     # Their parsers are plain data (lisan_deploy/config.py); the packages' APIs load on first use.
     block = "import sys; sys.modules['torch'] = None; sys.modules['onnx'] = None\n"
-    for module, argv, code in [("lisan_deploy.training.cli", ["--version"], 0),
-                               ("lisan_deploy.training.cli", ["--help"], 0),
-                               ("lisan_deploy.training.cli", ["--seed", "-1"], 2),
-                               ("lisan_deploy.training.cli", ["--fine-tune", "sideways"], 2),
-                               ("lisan_deploy.exporters.cli", ["--version"], 0),
-                               ("lisan_deploy.exporters.cli", ["x.pt", "--max-steps", "0"], 2)]:
+    for module, argv, code in [("lisan_deploy.cli.train", ["--version"], 0),
+                               ("lisan_deploy.cli.train", ["--help"], 0),
+                               ("lisan_deploy.cli.train", ["--seed", "-1"], 2),
+                               ("lisan_deploy.cli.train", ["--fine-tune", "sideways"], 2),
+                               ("lisan_deploy.cli.export", ["--version"], 0),
+                               ("lisan_deploy.cli.export", ["x.pt", "--max-steps", "0"], 2)]:
         script = block + f"import runpy, sys; sys.argv = ['x', *{argv!r}]; runpy.run_module({module!r}, run_name='__main__')"
         r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
         assert r.returncode == code, (module, argv, r.stderr)

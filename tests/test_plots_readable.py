@@ -55,7 +55,7 @@ def labelled(ax) -> None:
 
 
 def test_inspect_plot(made, figures, tmp_path):
-    from lisan_deploy.runtime.inspect_cli import plot_log
+    from lisan_deploy.cli.inspect import plot_log
     from lisan_deploy.runtime.mcap_read import read_run_log
 
     runs, _, _ = made
@@ -82,7 +82,7 @@ def test_energy_plot_names_the_netlist(made, figures, tmp_path):
     import subprocess
     import sys
 
-    from lisan_deploy.runtime import energy_cli
+    from lisan_deploy.cli import energy as energy_cli
 
     runs, _, _ = made
     energy_cli.main([str(runs.ex.netlist), "--log", str(runs.numpy), "--plot", str(tmp_path / "e.png"), "--quiet"])
@@ -95,7 +95,7 @@ def test_energy_plot_names_the_netlist(made, figures, tmp_path):
 
 
 def test_verify_plot(made, figures, tmp_path):
-    from lisan_deploy.exporters import verify
+    from lisan_deploy.cli import verify
 
     runs, _, _ = made
     assert verify.main([str(runs.numpy), "--against", str(runs.ex.ckpt), "--plot", str(tmp_path / "v.png"),
@@ -119,7 +119,7 @@ def test_verify_plot(made, figures, tmp_path):
 
 def test_inspect_plot_of_many_episodes_shows_returns_as_bars_and_one_episode_in_detail(made, figures, tmp_path):
     from _lisan_run_common import run
-    from lisan_deploy.runtime.inspect_cli import DETAIL_STEPS, plot_log
+    from lisan_deploy.cli.inspect import DETAIL_STEPS, plot_log
     from lisan_deploy.runtime.mcap_read import read_run_log
 
     runs, _, _ = made

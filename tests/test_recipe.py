@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from lisan_deploy.config import preset_config
-from lisan_deploy.training.cli import build_parser, run_config
+from lisan_deploy.cli.train import build_parser, run_config
 from lisan_deploy.training.evaluate import output_saturation
 from lisan_deploy.training.actor import build_actor
 from lisan_deploy.training.td3 import TD3Config

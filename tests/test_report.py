@@ -84,7 +84,7 @@ def test_lisan_report_writes_the_table_and_figures(tmp_path):
     sweep = tmp_path / "sweep"
     make_sweep(sweep, {**CURVES, ("lisan,coding=pop-poisson", "hopper", 0): [(10000, 5.0)],
                        ("lisan,coding=pop-det", "hopper", 0): [(10000, 7.0)]})
-    cmd = [sys.executable, "-m", "lisan_deploy.report.cli", str(sweep)]
+    cmd = [sys.executable, "-m", "lisan_deploy.cli.report", str(sweep)]
     out = subprocess.run(cmd, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert "275.0" in out.stdout and "not yet evaluated (1): hopper/popsan/s2" in out.stdout
@@ -97,7 +97,7 @@ def test_lisan_report_writes_the_table_and_figures(tmp_path):
     (other / "table2.md").write_text("my notes")
     refused = subprocess.run(cmd + ["--out", str(other)], capture_output=True, text=True)
     assert refused.returncode == 2 and "--force" in refused.stderr and (other / "table2.md").read_text() == "my notes"
-    empty = subprocess.run([sys.executable, "-m", "lisan_deploy.report.cli", str(tmp_path)], capture_output=True,
+    empty = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.report", str(tmp_path)], capture_output=True,
                            text=True)
     assert empty.returncode == 2 and "no sweep" in empty.stderr and empty.stderr.count("\n") == 1
 
@@ -119,7 +119,7 @@ def test_fig5_compares_a_coding_axis_with_the_presets_own_coding(tmp_path):
 
 def test_a_sweep_without_evaluations_is_refused(tmp_path):
     make_sweep(tmp_path, {("lisan", "hopper", 0): None})
-    from lisan_deploy.report.cli import main
+    from lisan_deploy.cli.report import main
 
     with pytest.raises(LisanError, match="no trial has an evaluation"):
         main([str(tmp_path), "--quiet"])
@@ -204,7 +204,7 @@ def test_lisan_report_reads_a_seed_group_as_one_models_seeds(tmp_path):
     group = tmp_path / "lisan-hopper-3"
     make_group(group, "lisan", "hopper", 30000, {0: CURVES[("lisan", "hopper", 0)], 1: CURVES[("lisan", "hopper", 1)],
                                                  2: [(10000, 50.0)]})
-    out = subprocess.run([sys.executable, "-m", "lisan_deploy.report.cli", str(group), "--out", str(tmp_path / "r")],
+    out = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.report", str(group), "--out", str(tmp_path / "r")],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     rows = list(csv.DictReader(io.StringIO((tmp_path / "r" / "table2.csv").read_text())))
@@ -216,7 +216,7 @@ def test_lisan_report_reads_a_seed_group_as_one_models_seeds(tmp_path):
     assert [c.seed for c in groups[0].curves] == [0, 1] and left_out == ["s2"]
     assert groups[0].coding == "pop-det"
     (group / "group.json").write_text("{")
-    bad = subprocess.run([sys.executable, "-m", "lisan_deploy.report.cli", str(group)], capture_output=True, text=True)
+    bad = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.report", str(group)], capture_output=True, text=True)
     assert bad.returncode == 2 and "not a readable lisan-train seed group" in bad.stderr, bad.stderr
     assert bad.stderr.count("\n") == 1
 

@@ -14,7 +14,7 @@ import pytest
 
 from _processes import kill_family
 from lisan_deploy.errors import LisanError
-from lisan_deploy.cli import parse_seeds
+from lisan_deploy.seeds import parse_seeds
 from lisan_deploy.training.sweep import Grid, check_trials, open_sweep, read_status, save_sweep
 
 
@@ -85,7 +85,7 @@ def test_a_sweep_directory_of_another_grid_is_refused_unless_extended(tmp_path):
 
 
 def sweep_cmd(sweep_dir):
-    return [sys.executable, "-m", "lisan_deploy.training.sweep_cli", str(sweep_dir), "--env", "Pendulum-v1",
+    return [sys.executable, "-m", "lisan_deploy.cli.sweep", str(sweep_dir), "--env", "Pendulum-v1",
             "--preset", "popsan", "dan", "--seeds", "0-1", "--cpus", "2", "--refresh", "1",
             "--set", "steps=1200", "--set", "eval-every=400", "--set", "eval-episodes=1", "--set", "start-steps=200",
             "--set", "hidden=32 32", "--set", "buffer-size=5000"]
@@ -190,7 +190,7 @@ def test_sigterm_ends_a_sweep_as_ctrl_c_does(tmp_path):
 
 def test_trials_still_running_when_the_sweep_stops_are_marked_interrupted(tmp_path):
     from lisan_deploy.training.sweep import Task, Trial, write_status
-    from lisan_deploy.training.sweep_cli import mark_interrupted
+    from lisan_deploy.cli.sweep import mark_interrupted
 
     tasks = [Task((Trial("Pendulum-v1", p, 0, (), ()),), False) for p in ("dan", "lisan", "popsan")]
     for t, state in zip(tasks, ("running", "done", "pending")):
@@ -202,7 +202,7 @@ def test_trials_still_running_when_the_sweep_stops_are_marked_interrupted(tmp_pa
 
 def test_time_left_is_the_steps_left_at_the_running_trials_median_rate():
     from lisan_deploy.training.sweep import Task, Trial
-    from lisan_deploy.training.sweep_cli import time_left
+    from lisan_deploy.cli.sweep import time_left
 
     tasks = [Task((Trial("hopper", p, 0, (), ()),), False) for p in ("lisan", "popsan", "popsan-sr", "dan", "pendulum")]
     statuses = [{"state": "done", "step": 300_000, "steps_per_s": 10.0},

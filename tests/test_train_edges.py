@@ -14,7 +14,7 @@ TINY = ["--env", "Pendulum-v1", "--preset", "dan", "--hidden", "16", "16", "--ev
 
 
 def lisan_train(*args, cwd, timeout=300):
-    return subprocess.run([sys.executable, "-m", "lisan_deploy.training.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "lisan_deploy.cli.train", *args], capture_output=True, text=True,
                           cwd=cwd, timeout=timeout)
 
 
@@ -40,7 +40,7 @@ def test_a_budget_at_or_below_start_steps_warns(tmp_path):
 
 def test_ctrl_c_says_what_resume_will_redo_and_draws_the_curve(tmp_path):
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "lisan_deploy.training.cli", *TINY, "--steps", "100000", "--start-steps", "100",
+    proc = subprocess.Popen([sys.executable, "-m", "lisan_deploy.cli.train", *TINY, "--steps", "100000", "--start-steps", "100",
                              "--eval-every", "200", "--out", str(run)], cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 240

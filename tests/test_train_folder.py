@@ -12,14 +12,14 @@ TINY = ["--env", "Pendulum-v1", "--start-steps", "200", "--eval-every", "300", "
 
 
 def train(*argv, **kw):
-    return subprocess.run([sys.executable, "-m", "lisan_deploy.training.cli", *argv], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "lisan_deploy.cli.train", *argv], capture_output=True, text=True,
                           **kw)
 
 
 def test_a_second_writer_of_a_training_folder_is_refused(tmp_path):
     """While one lisan-train trains runs/dup, neither a new run there nor --resume of it may start."""
     run = tmp_path / "dup"
-    first = subprocess.Popen([sys.executable, "-m", "lisan_deploy.training.cli", *TINY, "--steps", "100000",
+    first = subprocess.Popen([sys.executable, "-m", "lisan_deploy.cli.train", *TINY, "--steps", "100000",
                               "--out", str(run)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lisan_deploy.atomic import write_text_atomic
-from lisan_deploy.cli import parse_seeds
+from lisan_deploy.seeds import parse_seeds
 from lisan_deploy.errors import LisanError, shorten
 from lisan_deploy.report.results import read_curve
 
@@ -206,7 +206,7 @@ class _RaisingParser(argparse.ArgumentParser):
 
 
 def trial_args(trial: Trial | Task, run_dir: Path) -> tuple[argparse.Namespace, list[str]]:
-    from .cli import build_parser
+    from lisan_deploy.cli.train import build_parser
 
     argv = trial.train_argv(run_dir)
     parser = build_parser()
@@ -221,7 +221,7 @@ def check_trials(trials: list[Trial | Task], sweep_dir: Path) -> dict[str, int]:
     """Refuse the grid before anything runs: every trial's flags parse and its configuration is valid
     (presets, environments, every value checked as lisan-train checks it). Returns each trial's total
     environment steps, by name."""
-    from .cli import run_config
+    from lisan_deploy.cli.train import run_config
 
     totals = {}
     for trial in trials:
@@ -373,7 +373,7 @@ def run_task(task_dict: dict, run_dir: str) -> dict:
             return read_status(run_dir)
         trainer = resume_run(run_dir)
     else:
-        from .cli import prepare
+        from lisan_deploy.cli.train import prepare
 
         args, argv = trial_args(task, run_dir)
         trainer = prepare(args, argv)

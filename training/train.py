@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from lisan_deploy.atomic import lock_folder, make_folder, write_text_atomic
-from lisan_deploy.cli import SEED_LIMIT
+from lisan_deploy.seeds import SEED_LIMIT
 from lisan_deploy.config import ActorConfig, FineTuneConfig, FineTuneMethod, check_config
 from lisan_deploy.envs import continuous_action_space, make_env, resolve_env_id
 from lisan_deploy.errors import LisanError, shorten

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
+from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
 from lisan_deploy.errors import LisanError
 
 
@@ -87,9 +87,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from lisan_deploy.rollout import rollout_observations
 
-    from .calibrate import spike_statistics
-    from .float_spec import mlp_spec_from_actor, spec_from_actor
-    from .netlist_export import build_netlist, file_sha256
+    from lisan_deploy.exporters.calibrate import spike_statistics
+    from lisan_deploy.exporters.float_spec import mlp_spec_from_actor, spec_from_actor
+    from lisan_deploy.exporters.netlist_export import build_netlist, file_sha256
 
     ckpt_path = Path(args.checkpoint)
     actor, ckpt = load_actor(ckpt_path)
@@ -135,12 +135,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     written = []
 
     if args.nir:
-        from .nir_export import write_nir
+        from lisan_deploy.exporters.nir_export import write_nir
 
         write_nir(actor, nir_path)
         written.append(nir_path)
     if bits is None:
-        from .onnx_float import build_float_onnx
+        from lisan_deploy.exporters.onnx_float import build_float_onnx
 
         write_bytes_atomic(float_path, build_float_onnx(spec).SerializeToString())
         for p in (*written, float_path):
@@ -169,7 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise LisanError("no calibration data: give --calibration-episodes N > 0 or --calibration-obs FILE")
     result = engine.run(obs)
     stats = spike_statistics(netlist, result, spec.config.hidden, source)
-    from .fidelity import open_loop_fidelity
+    from lisan_deploy.exporters.fidelity import open_loop_fidelity
 
     reference = actor
     if fixed is not None:  # the trained actor is the bit-true one: agreement must be exact
@@ -182,7 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     doc = save_netlist(netlist, net_path)
     written.append(net_path)
     if not args.no_onnx:
-        from .onnx_int import build_integer_onnx
+        from lisan_deploy.exporters.onnx_int import build_integer_onnx
 
         write_bytes_atomic(onnx_path, build_integer_onnx(netlist).SerializeToString())
         written.append(onnx_path)

@@ -9,7 +9,8 @@ import math
 import sys
 from typing import Callable, Sequence
 
-from .errors import LisanError
+from ..errors import LisanError
+from ..seeds import SEED_LIMIT, parse_seeds  # noqa: F401  (re-exported for the commands)
 
 
 class Examples(str):
@@ -49,7 +50,7 @@ class OneLineErrorParser(argparse.ArgumentParser):
 
 def add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """`--version`: `prog 0.1.0` on stdout, exit 0 (the toolkit's version, as in netlists and logs)."""
-    from . import __version__
+    from .. import __version__
 
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
                         help="print the toolkit's version and exit")
@@ -137,9 +138,6 @@ def quiet_mujoco_log() -> None:
         sys.meta_path.insert(0, _AfterMujocoImport())
 
 
-SEED_LIMIT = 2 ** 63  # seeds travel in MCAP metadata and JSON messages as 64-bit integers
-
-
 def count(minimum: int = 1, maximum: int | None = None) -> Callable[[str], int]:
     """An argparse type: an integer >= minimum (and <= maximum, if given)."""
 
@@ -212,23 +210,3 @@ def fraction_or_percent(text: str) -> float:
 fraction_or_percent.__name__ = "share"
 
 
-def parse_seeds(value) -> list[int]:
-    """`"0-9"`, `"0,3,5"`, an int or a list of ints: distinct non-negative seeds, in order."""
-    if isinstance(value, int) and not isinstance(value, bool):
-        seeds = [value]
-    elif isinstance(value, str):
-        seeds = []
-        for part in value.replace(" ", "").split(","):
-            lo, dash, hi = part.partition("-")
-            if not lo.isdigit() or (dash and not hi.isdigit()):
-                raise LisanError(f"seeds {value!r}: write a range 0-9 or a list 0,3,5")
-            if dash and int(hi) < int(lo):
-                raise LisanError(f"seeds {value!r}: the range {part} runs backwards (write {hi}-{lo})")
-            seeds += list(range(int(lo), int(hi) + 1)) if dash else [int(lo)]
-    elif isinstance(value, list) and all(isinstance(s, int) and not isinstance(s, bool) for s in value):
-        seeds = list(value)
-    else:
-        raise LisanError(f"seeds {value!r}: write a range 0-9 or a list 0,3,5")
-    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
-        raise LisanError(f"seeds {value!r}: give at least one seed, none negative, none repeated")
-    return seeds

@@ -10,7 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from lisan_deploy.atomic import check_writable
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
+from . import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -216,7 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.plot:
         check_writable(args.plot)
-    from .mcap_read import read_run_log
+    from lisan_deploy.runtime.mcap_read import read_run_log
 
     log = read_run_log(args.log)
     if args.topic:

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Sequence
 
 from lisan_deploy.atomic import make_folder, write_text_atomic
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
+from . import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
 from lisan_deploy.errors import LisanError
 
 MARKER = ".lisan-report"  # a folder holding it is a report's: its files are rewritten without --force
@@ -53,7 +53,7 @@ def check_out(out: Path, force: bool) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from .figures import codings_figure, curves_figure, neuron_figure
+    from lisan_deploy.report.figures import codings_figure, curves_figure, neuron_figure
 
     if args.sweep_dir is None and args.neurons is None:
         raise LisanError("give a sweep directory, or --neurons PNG for Fig. 2 alone")
@@ -63,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         neuron_figure(args.neurons)
     if args.sweep_dir is None:
         return 0
-    from .results import population, population_markdown, read_sweep, table2, table2_csv, table2_markdown
+    from lisan_deploy.report.results import population, population_markdown, read_sweep, table2, table2_csv, table2_markdown
 
     groups, missing = read_sweep(args.sweep_dir, finished_only=args.finished)
     if not groups:

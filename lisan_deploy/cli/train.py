@@ -7,7 +7,7 @@ import dataclasses
 import sys
 from typing import Sequence
 
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
+from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
 from lisan_deploy.config import (CODINGS, LATERALS, PRESETS, RESETS, SPIKING_TD3_DEFAULTS, SURROGATES,
                                  FineTuneMethod, TD3Config, preset_config, td3_defaults)
 from lisan_deploy.envs import SHORT_NAMES
@@ -171,7 +171,7 @@ def prepare(args: argparse.Namespace, argv: Sequence[str] | None):
     """The Trainer that the parsed command line asks for: resumed, fine-tuning, or a new run."""
     from lisan_deploy.training.train import resume_run, start_run
 
-    from lisan_deploy.cli import parse_seeds
+    from . import parse_seeds
     from lisan_deploy.training.group import is_group, resume_group, start_group
 
     steps = getattr(args, "steps", None)  # None: not given on the command line

@@ -10,12 +10,12 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, count, examples, real, run_main
+from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, real, run_main
 from lisan_deploy.errors import LisanError, shorten
 
-from lisan_deploy.cli import parse_seeds
+from . import parse_seeds
 
-from .sweep import Grid, Task, check_trials, make_tasks, open_sweep, read_status, save_sweep, write_status
+from lisan_deploy.training.sweep import Grid, Task, check_trials, make_tasks, open_sweep, read_status, save_sweep, write_status
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -289,7 +289,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         # `kill` (a scheduler's stop) ends the sweep as Ctrl-C does; set after Ray's own handler.
         signal.signal(signal.SIGTERM, _interrupt)
-        from .sweep import run_task
+        from lisan_deploy.training.sweep import run_task
 
         remote = ray.remote(num_cpus=args.cpus_per_trial, max_retries=0)(run_task)
         at_a_time = max(1, int(ray.cluster_resources().get("CPU", 1) // args.cpus_per_trial))

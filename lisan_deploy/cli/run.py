@@ -8,11 +8,11 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
+from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
 from lisan_deploy.energy import ENERGY_MODELS
 from lisan_deploy.errors import LisanError
 
-from .backends import BACKENDS
+from lisan_deploy.runtime.backends import BACKENDS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,10 +161,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from lisan_deploy.envs import make_env, resolve_env_id
     from lisan_deploy.netlist import read_netlist
 
-    from .backends import make_backend
-    from .closed_loop import RunInterrupted, run_episodes
-    from .energy_cli import load_model
-    from .mcap_log import RunLogger
+    from lisan_deploy.runtime.backends import make_backend
+    from lisan_deploy.runtime.closed_loop import RunInterrupted, run_episodes
+    from lisan_deploy.energy import load_energy_model
+    from lisan_deploy.runtime.mcap_log import RunLogger
 
     path = Path(args.netlist)
     check_netlist_path(path)
@@ -185,7 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          f"has {obs_dim} and {act_dim}")
     max_steps = capped_max_steps(env, env_id, args.max_steps)
     backend = make_backend(args.backend, netlist, chash, path, args.onnx)
-    model = load_model(args.energy_model)
+    model = load_energy_model(args.energy_model)
     seeds = list(range(args.seed, args.seed + args.episodes))
 
     logger = None

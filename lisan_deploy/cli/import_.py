@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
+from . import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
 from lisan_deploy.errors import LisanError
 
 # What a pickled numpy array (or a list of them) needs, in numpy 1 and numpy 2 spellings.
@@ -98,8 +98,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         refuse_existing(args.out)
     from lisan_deploy.envs import continuous_action_space, make_env, resolve_env_id
 
-    from .checkpoint import actor_checkpoint, load_torch_file, save_torch_atomic
-    from .popsan_import import actor_from_popsan
+    from lisan_deploy.training.checkpoint import actor_checkpoint, load_torch_file, save_torch_atomic
+    from lisan_deploy.training.popsan_import import actor_from_popsan
 
     state = load_torch_file(args.state_dict, "PopSAN state dict")
     mean, var = load_stats(args.stats)

@@ -1,64 +1,51 @@
-"""`lisan-energy`: SynOps and energy of a netlist, estimated (calibration) or measured (an MCAP log)."""
+"""Energy of a netlist's inference: per-stage SynOps, neuron updates and MACs priced by an energy
+model, beside the dense ANN of the same layer sizes; from the netlist's calibration statistics (an
+estimate) or from the spike rasters of a closed-loop log (a measurement)."""
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
-from lisan_deploy.atomic import check_writable
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, real, run_main
-from lisan_deploy.energy import ENERGY_MODELS, stage_energy_pj
+from lisan_deploy.energy import stage_energy_pj
+from lisan_deploy.errors import LisanError
 
 from .raster import unpack_layer
 
 KEYS = ("spikes", "synops", "macs", "neuron_updates")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-energy",
-        description="Per-layer SynOps, neuron updates and energy per inference of a lisan-netlist, beside the dense "
-                    "ANN of the same layer sizes. Without --log: the calibration estimate stored in the netlist. "
-                    "With --log: measured from the spikes of a closed-loop run (the figure to believe).",
-        epilog=examples("lisan-energy model.int8.netlist.json                   # the calibration estimate",
-                        "lisan-energy model.int8.netlist.json --log run.mcap --plot energy.png   # measured",
-                        "lisan-energy model.int8.netlist.json --energy-model chip.json --json"),
-        formatter_class=HelpFormatter)
-    add_version(p)
-    p.add_argument("netlist", help="netlist JSON written by lisan-export")
-    p.add_argument("--log", default=None, help="MCAP log of a lisan-run of this netlist: measure from its spikes")
-    p.add_argument("--energy-model", "--model", dest="model", default="horowitz45-int",
-                   help=f"energy model: {', '.join(ENERGY_MODELS)}, or a JSON file with the same keys and a citation "
-                        "(alias: --model, the older spelling)")
-    p.add_argument("--control-rate", type=real(0.0, exclusive_minimum=True), default=None,
-                   help="actions per second (default: 1 / the environment's dt)")
-    p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.add_argument("--quiet", action="store_true", help="print no report (only the plot's path); errors and "
-                                                        "warnings still go to stderr")
-    p.add_argument("--plot", default=None, help="write a PNG: stacked energy per stage, SNN against ANN "
-                                                "(and SynOps per step over the first episode with --log)")
-    return p
+@dataclass(frozen=True)
+class EnergyReport:
+    """`figures`: the JSON-ready report (`stages`, `totals`, `ann`, `sensitivity`, `model`, `source`,
+    `measured`); measured on a log, also SynOps per step, the episode of each step, and whether the log
+    was complete."""
+    figures: dict
+    synops_per_step: np.ndarray | None = None
+    episodes: list[int] | None = None
+    log_complete: bool = True
 
 
-def load_model(name_or_path: str) -> dict:
-    """`load_energy_model`, with a missing file called missing (not 'unknown energy model')."""
-    from pathlib import Path
+def energy_report(netlist, model: dict, log=None, control_rate: float | None = None,
+                  netlist_name: str = "the netlist") -> EnergyReport:
+    """The energy of one inference of `netlist` under `model`: measured from `log` (the `RunLog` of a
+    closed-loop run of this netlist) when given, else the calibration estimate the netlist stores.
+    `control_rate`: actions per second (default: 1 / the environment's dt)."""
+    if control_rate is None:
+        from lisan_deploy.envs import make_env
 
-    from lisan_deploy.energy import load_energy_model
-    from lisan_deploy.errors import LisanError
-
-    path = Path(name_or_path)
-    if name_or_path not in ENERGY_MODELS and not path.is_file():
-        if path.is_dir():
-            raise LisanError(f"energy model {path} is a folder: give a JSON file or one of {', '.join(ENERGY_MODELS)}")
-        if path.suffix or len(path.parts) > 1:  # meant as a file
-            raise LisanError(f"energy model file not found: {path} (or name one of {', '.join(ENERGY_MODELS)})")
-    return load_energy_model(name_or_path)
+        control_rate = 1.0 / make_env(netlist.provenance["env_id"]).unwrapped.dt
+    if log is not None:
+        stages, per_step, episodes = measured_counts(netlist, log)
+        source = f"measured on {len(per_step)} steps of {log.path}" + ("" if log.complete else " (TRUNCATED)")
+        figures = dict(report(netlist, stages, model, control_rate, source), measured=True)
+        return EnergyReport(figures, per_step, episodes, log.complete)
+    if "stages" not in netlist.stats:
+        raise LisanError(f"{netlist_name} has no calibration statistics: measure it on a closed-loop log")
+    source = f"estimated on calibration ({netlist.stats['calibration']['source']})"
+    return EnergyReport(dict(report(netlist, netlist.stats["stages"], model, control_rate, source), measured=False))
 
 
 def measured_counts(netlist, log) -> tuple[list[dict], np.ndarray, list[int]]:
@@ -72,8 +59,6 @@ def measured_counts(netlist, log) -> tuple[list[dict], np.ndarray, list[int]]:
     per_step, episodes = [], []
     msgs = log.topic("/spikes")
     if not msgs:
-        from lisan_deploy.errors import LisanError
-
         raise LisanError(f"{log.path}: the log holds no /spikes messages")
     for m in msgs:
         by = {e["name"]: e for e in m["layers"]}
@@ -133,38 +118,40 @@ def report(netlist, stages: list[dict], model: dict, control_rate: float, source
     }
 
 
-def print_report(r: dict, name: str) -> None:
+def format_report(r: dict, name: str) -> str:
     """The table in the commands' one convention: nJ per inference (as lisan-export), uJ per episode (as
     lisan-run); the JSON keeps the model's own unit, pJ (`*_pj`)."""
     nj = 1e-3  # pJ -> nJ
-    print(f"{name}: {r['source']}; energy model {r['model']['name']}")
-    print(f"  {r['model']['citation']}")
-    print(f"{'stage':<18}{'neurons':>8}{'synapses':>10}{'spikes':>9}{'SynOps':>11}{'updates':>9}{'MACs':>7}"
+    lines = []
+    lines.append(f"{name}: {r['source']}; energy model {r['model']['name']}")
+    lines.append(f"  {r['model']['citation']}")
+    lines.append(f"{'stage':<18}{'neurons':>8}{'synapses':>10}{'spikes':>9}{'SynOps':>11}{'updates':>9}{'MACs':>7}"
           f"{'energy nJ':>11}")
     for s in r["stages"]:
-        print(f"{s['stage']:<18}{s['neurons']:>8}{s['synapses']:>10}{s['spikes_per_inference']:>9.1f}"
+        lines.append(f"{s['stage']:<18}{s['neurons']:>8}{s['synapses']:>10}{s['spikes_per_inference']:>9.1f}"
               f"{s['synops_per_inference']:>11.1f}{s['neuron_updates_per_inference']:>9.0f}{s['macs_per_inference']:>7.0f}"
               f"{s['energy_pj'] * nj:>11.3f}")
     t, a = r["totals"], r["ann"]
-    print(f"{'total per inference':<18}{'':>8}{'':>10}{'':>9}{t['synops_per_inference']:>11.1f}"
+    lines.append(f"{'total per inference':<18}{'':>8}{'':>10}{'':>9}{t['synops_per_inference']:>11.1f}"
           f"{t['neuron_updates_per_inference']:>9.0f}{t['macs_per_inference']:>7.0f}"
           f"{t['energy_pj_per_inference'] * nj:>11.3f}")
-    print(f"per 1000-step episode: {t['energy_uj_per_1000_steps']:.3f} uJ; at {t['control_rate_hz']:.0f} actions/s: "
+    lines.append(f"per 1000-step episode: {t['energy_uj_per_1000_steps']:.3f} uJ; at {t['control_rate_hz']:.0f} actions/s: "
           f"{t['power_uw']:.3f} uW")
-    print(f"dense ANN {a['shape']} ({a['macs_per_inference']} MACs per inference): fp32 "
+    lines.append(f"dense ANN {a['shape']} ({a['macs_per_inference']} MACs per inference): fp32 "
           f"{a['fp32_pj_per_inference'] * nj:.2f} nJ (SNN/ANN {a['snn_over_ann_fp32']:.3f}), int8 "
           f"{a['int8_pj_per_inference'] * nj:.2f} nJ (SNN/ANN {a['snn_over_ann_int8']:.3f})")
-    print("  fp32 ANN: the float network this SNN replaces on a GPU-like target; int8 ANN: the fair comparison for an "
+    lines.append("  fp32 ANN: the float network this SNN replaces on a GPU-like target; int8 ANN: the fair comparison for an "
           "integer chip")
     s = r["sensitivity"]
     rate = "as measured" if r.get("measured") else "at the calibration estimate"
-    print(f"sensitivity to firing rate: {s['energy_pj_at_half_rate'] * nj:.2f} nJ at half, "
+    lines.append(f"sensitivity to firing rate: {s['energy_pj_at_half_rate'] * nj:.2f} nJ at half, "
           f"{s['energy_pj_at_measured_rate'] * nj:.2f} nJ {rate}, {s['energy_pj_at_2x_rate'] * nj:.2f} nJ at twice the rate")
     for line in r["assumptions"]:
-        print(f"  assumption: {line}")
+        lines.append(f"  assumption: {line}")
+    return "\n".join(lines)
 
 
-def plot(r: dict, path: str, per_step: np.ndarray | None, episodes, name: str = "", log_path: str | None = None
+def plot_energy(r: dict, path: str, per_step: np.ndarray | None, episodes, name: str = "", log_path: str | None = None
          ) -> None:
     """Energy per inference by stage against the dense ANN (int8, fp32), titled with the netlist and the
     source of the counts; with a log, SynOps per action over its first episode."""
@@ -202,53 +189,3 @@ def plot(r: dict, path: str, per_step: np.ndarray | None, episodes, name: str = 
     fig.suptitle(f"{name or 'netlist'}: energy per inference ({source})", fontsize=10)
     save_figure(fig, path, dpi=110)
 
-
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.plot:
-        check_writable(args.plot)
-    from lisan_deploy.errors import LisanError
-    from lisan_deploy.netlist import read_netlist
-
-    netlist, chash, _ = read_netlist(args.netlist)
-    model = load_model(args.model)
-    rate = args.control_rate
-    if rate is None:
-        from lisan_deploy.envs import make_env
-
-        rate = 1.0 / make_env(netlist.provenance["env_id"]).unwrapped.dt
-    per_step = episodes = None
-    if args.log:
-        from .mcap_read import read_run_log
-
-        log = read_run_log(args.log)
-        log.require_lisan()
-        if not log.complete:  # measured on what was recovered; the exit code is unchanged
-            print(f"lisan-energy: warning: {log.truncated_note()}", file=sys.stderr)
-        if log.run_metadata.get("netlist_content_hash") != chash:
-            raise LisanError(f"{args.log} is a run of another netlist (content hash differs)")
-        stages, per_step, episodes = measured_counts(netlist, log)
-        source = f"measured on {len(per_step)} steps of {args.log}" + ("" if log.complete else " (TRUNCATED)")
-    else:
-        if "stages" not in netlist.stats:
-            raise LisanError(f"{args.netlist} has no calibration statistics: give --log")
-        stages = netlist.stats["stages"]
-        source = f"estimated on calibration ({netlist.stats['calibration']['source']})"
-    r = dict(report(netlist, stages, model, rate, source), measured=bool(args.log))
-    if args.json:
-        print(json.dumps(dict(r, netlist_content_hash=chash), indent=2))
-    elif not args.quiet:
-        print_report(r, args.netlist)
-    if args.plot:
-        plot(r, args.plot, per_step, episodes, Path(args.netlist).name, args.log)
-        if not args.json:
-            print(f"plot: {args.plot}")
-    return 0
-
-
-def entry() -> int:
-    return run_main("lisan-energy", main)
-
-
-if __name__ == "__main__":
-    sys.exit(entry())

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from .cli import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
-from .errors import LisanError
+from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
+from lisan_deploy.errors import LisanError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def read_document(path: Path) -> dict:
-    from .netlist import load_netlist_document
+    from lisan_deploy.netlist import load_netlist_document
 
     if path.is_dir():
         raise LisanError(f"{path} is a folder: give a netlist file")
@@ -50,7 +50,7 @@ def read_document(path: Path) -> dict:
 
 
 def check(args) -> int:
-    from .netlist import content_hash, document_problems
+    from lisan_deploy.netlist import content_hash, document_problems
 
     path = Path(args.netlist)
     doc = read_document(path)
@@ -67,8 +67,8 @@ def check(args) -> int:
 
 
 def rehash(args) -> int:
-    from .atomic import refuse_existing, write_text_atomic
-    from .netlist import content_hash, document_problems
+    from lisan_deploy.atomic import refuse_existing, write_text_atomic
+    from lisan_deploy.netlist import content_hash, document_problems
 
     path = Path(args.netlist)
     out = Path(args.out) if args.out else path
