@@ -84,8 +84,8 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(args.threads)
 
-    from lisan_deploy.exporters.float_spec import spec_from_actor
-    from lisan_deploy.exporters.netlist_export import build_netlist
+    from lisan_deploy.training.actor_spec import spec_from_actor
+    from lisan_deploy.netlist import build_netlist
     from lisan_deploy.config import preset_config
     from lisan_deploy.energy import ENERGY_MODELS
     from lisan_deploy.envs import make_env

@@ -20,8 +20,8 @@ import time
 import numpy as np
 import torch
 
-from lisan_deploy.exporters.float_spec import spec_from_actor
-from lisan_deploy.exporters.netlist_export import build_netlist
+from lisan_deploy.training.actor_spec import spec_from_actor
+from lisan_deploy.netlist import build_netlist
 from lisan_deploy.config import preset_config
 from lisan_deploy.runtime.engine import Engine
 from lisan_deploy.training.actor import build_actor

@@ -49,8 +49,8 @@ def main() -> int:
     torch.set_num_threads(1)
 
     from lisan_deploy.exporters.fidelity import open_loop_fidelity
-    from lisan_deploy.exporters.float_spec import spec_from_actor
-    from lisan_deploy.exporters.netlist_export import build_netlist
+    from lisan_deploy.training.actor_spec import spec_from_actor
+    from lisan_deploy.netlist import build_netlist
     from lisan_deploy.provenance import environment_versions, versions_line
     from lisan_deploy.rollout import episode_returns, rollout_observations
     from lisan_deploy.stats import compare_returns

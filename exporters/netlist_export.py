@@ -1,18 +1,13 @@
-"""Checkpoint -> netlist: quantize, analyse bounds, calibrate spike statistics, attach provenance."""
+"""What the netlist export adds to the netlist itself (lisan_deploy/netlist.py builds it): the hash that
+names the checkpoint it came from."""
 
 from __future__ import annotations
 
 import hashlib
 from pathlib import Path
 
-from lisan_deploy import __version__
-from lisan_deploy.errors import LisanError
-from lisan_deploy.fixedpoint.bounds import analyze
-from lisan_deploy.netlist import Netlist
-from lisan_deploy.provenance import environment_versions
-
-from .float_spec import FloatActorSpec
-from .quantize import quantize_actor
+# Re-exported for lisan_deploy/cli/export.py, which imports it from here; its home is lisan_deploy.netlist.
+from lisan_deploy.netlist import build_netlist  # noqa: F401
 
 
 def file_sha256(path: str | Path) -> str:
@@ -21,15 +16,3 @@ def file_sha256(path: str | Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
-
-
-def build_netlist(spec: FloatActorSpec, bits: int, provenance: dict,
-                  weight_shifts: tuple[int, ...] | None = None) -> Netlist:
-    """`weight_shifts`: the exponents K of a fixed-point checkpoint (None: chosen by the bound analysis)."""
-    obs, enc, layers, dec = quantize_actor(spec, bits, weight_shifts)
-    bounds = analyze(obs, enc, layers, dec)
-    if not bounds["ok"]:
-        bad = [s["stage"] for s in bounds["stages"] if not s["ok"]]
-        raise LisanError(f"bound analysis: {', '.join(bad)} can overflow int32; cannot export at {bits} bits")
-    prov = dict(provenance, toolkit_version=__version__, versions=environment_versions())
-    return Netlist(obs, enc, layers, dec, bits, provenance=prov, bounds=bounds)

@@ -12,8 +12,8 @@ import numpy as np
 import onnx
 
 from lisan_deploy.config import OBS_NORM_EPS
+from lisan_deploy.float_spec import FloatActorSpec, FloatMLPSpec
 
-from .float_spec import FloatActorSpec, FloatMLPSpec
 from .onnx_graph import FLOAT, GraphBuilder
 
 

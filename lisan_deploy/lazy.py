@@ -13,7 +13,8 @@ from typing import Callable
 
 def lazy_api(package: str, api: dict[str, str]) -> tuple[Callable[[str], object], Callable[[], list[str]]]:
     """The module `__getattr__` and `__dir__` of `package`, whose public names `api` maps to the
-    submodule (relative, ".actor") that defines each. A name is imported once, then cached in the package."""
+    module that defines each (relative to `package`, ".actor", or absolute). A name is imported once,
+    then cached in the package."""
 
     def __getattr__(name: str):
         if name not in api:

@@ -18,12 +18,17 @@ from pathlib import Path
 
 import numpy as np
 
+from . import __version__
 from .arrays import decode_array, encode_array
 from .atomic import write_text_atomic
 from .errors import LisanError, shorten
 from .fixedpoint import GaussianEncoder, IntegerDecoder, IntegerLIF, ObservationQuantizer
 from .fixedpoint.arith import symmetric_limit
+from .fixedpoint.bounds import analyze
+from .fixedpoint.quantize import quantize_actor
 from .fixedpoint.reset import Reset
+from .float_spec import FloatActorSpec
+from .provenance import environment_versions
 
 FORMAT = "lisan-netlist"
 # True only inside document_problems, which runs semantic_problems itself to list every problem.
@@ -275,6 +280,21 @@ def document_problems(doc) -> list[str]:
         problems.append(f"content hash {doc.get('content_hash')} does not match the document ({content_hash(doc)}): "
                         "edited or damaged (after an intended edit: lisan-netlist rehash)")
     return problems
+
+
+def build_netlist(spec: FloatActorSpec, bits: int, provenance: dict,
+                  weight_shifts: tuple[int, ...] | None = None) -> Netlist:
+    """The netlist of a float actor at `bits`-bit weights: quantized (fixedpoint/quantize.py), its
+    bounds analysed (refused where a stage can overflow int32), the toolkit's versions added to
+    `provenance`. `weight_shifts`: the exponents K of a fixed-point checkpoint (None: chosen by the
+    bound analysis)."""
+    obs, enc, layers, dec = quantize_actor(spec, bits, weight_shifts)
+    bounds = analyze(obs, enc, layers, dec)
+    if not bounds["ok"]:
+        bad = [s["stage"] for s in bounds["stages"] if not s["ok"]]
+        raise LisanError(f"bound analysis: {', '.join(bad)} can overflow int32; cannot export at {bits} bits")
+    prov = dict(provenance, toolkit_version=__version__, versions=environment_versions())
+    return Netlist(obs, enc, layers, dec, bits, provenance=prov, bounds=bounds)
 
 
 def save_netlist(netlist: Netlist, path: str | Path) -> dict:

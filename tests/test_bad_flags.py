@@ -28,7 +28,7 @@ def results(tmp_path_factory):
     import torch
 
     from lisan_deploy.exporters.onnx_float import build_float_onnx
-    from lisan_deploy.exporters.float_spec import spec_from_actor
+    from lisan_deploy.training.actor_spec import spec_from_actor
     from lisan_deploy.training.actor import build_actor
     from lisan_deploy.training.checkpoint import actor_checkpoint, save_torch_atomic
     from lisan_deploy.training.td3 import TD3Config

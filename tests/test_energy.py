@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from lisan_deploy.exporters.float_spec import spec_from_actor
-from lisan_deploy.exporters.netlist_export import build_netlist
+from lisan_deploy.training.actor_spec import spec_from_actor
+from lisan_deploy.netlist import build_netlist
 from lisan_deploy.config import preset_config
 from lisan_deploy.energy import ENERGY_MODELS, load_energy_model, stage_energy_pj
 from lisan_deploy.errors import LisanError

@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from lisan_deploy.exporters.fidelity import open_loop_fidelity
-from lisan_deploy.exporters.float_spec import spec_from_actor
-from lisan_deploy.exporters.netlist_export import build_netlist
+from lisan_deploy.training.actor_spec import spec_from_actor
+from lisan_deploy.netlist import build_netlist
 from lisan_deploy.runtime.engine import Engine
 from lisan_deploy.training.popsan_import import actor_from_popsan
 

@@ -1,4 +1,4 @@
-"""Quantizers (exporters/quantize.py) and the static bound analysis (lisan_deploy/fixedpoint/bounds.py)."""
+"""Quantizers (lisan_deploy/fixedpoint/quantize.py) and the static bound analysis (lisan_deploy/fixedpoint/bounds.py)."""
 
 import math
 from fractions import Fraction
@@ -7,16 +7,17 @@ import numpy as np
 import pytest
 import torch
 
-from lisan_deploy.exporters.float_spec import FloatLayer, spec_from_actor
-from lisan_deploy.exporters.netlist_export import build_netlist
-from lisan_deploy.exporters.quantize import quantize_actor, quantize_encoder, quantize_layer
 from lisan_deploy.config import preset_config
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint import STATE_MAX, IntegerLIF
 from lisan_deploy.fixedpoint.bounds import analyze, layer_bounds
 from lisan_deploy.fixedpoint.lif import lateral_mask
+from lisan_deploy.fixedpoint.quantize import quantize_actor, quantize_encoder, quantize_layer
+from lisan_deploy.float_spec import FloatLayer
+from lisan_deploy.netlist import build_netlist
 from lisan_deploy.runtime.engine import Engine
 from lisan_deploy.training.actor import build_actor
+from lisan_deploy.training.actor_spec import spec_from_actor
 
 
 def float_layer(n=12, m=20, seed=0, lateral=False, bias_scale=0.05):

@@ -19,7 +19,6 @@ KNOWN_LONG_FUNCTIONS = (
     ("exporters/cli.py", "main"),
     ("exporters/verify.py", "main"),
     ("runtime/cli.py", "main"),
-    ("training/bit_true.py", "quantize"),
 )
 
 

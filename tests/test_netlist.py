@@ -11,12 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from lisan_deploy.exporters.float_spec import spec_from_actor
-from lisan_deploy.exporters.netlist_export import build_netlist
+from lisan_deploy.training.actor_spec import spec_from_actor
 from lisan_deploy.arrays import decode_array, encode_array
 from lisan_deploy.config import preset_config
 from lisan_deploy.errors import LisanError
-from lisan_deploy.netlist import Netlist, content_hash, load_netlist, save_netlist, schema, validate_document
+from lisan_deploy.netlist import Netlist, build_netlist, content_hash, load_netlist, save_netlist, schema, validate_document
 from lisan_deploy.runtime.engine import Engine
 from lisan_deploy.training.actor import build_actor
 

@@ -8,10 +8,9 @@ import sys
 
 import torch
 
-from lisan_deploy.exporters.float_spec import spec_from_actor
-from lisan_deploy.exporters.netlist_export import build_netlist
+from lisan_deploy.training.actor_spec import spec_from_actor
 from lisan_deploy.config import preset_config
-from lisan_deploy.netlist import save_netlist
+from lisan_deploy.netlist import build_netlist, save_netlist
 from lisan_deploy.training.actor import build_actor
 
 BLOCK_TORCH = "import sys; sys.modules['torch'] = None\n"

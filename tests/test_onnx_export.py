@@ -16,14 +16,13 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from lisan_deploy.exporters.float_spec import spec_from_actor
-from lisan_deploy.exporters.netlist_export import build_netlist
+from lisan_deploy.training.actor_spec import spec_from_actor
 from lisan_deploy.exporters.onnx_float import build_float_onnx
 from lisan_deploy.exporters.onnx_int import build_integer_onnx
 from lisan_deploy.config import preset_config
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint import STATE_MAX
-from lisan_deploy.netlist import Netlist
+from lisan_deploy.netlist import Netlist, build_netlist
 from lisan_deploy.runtime.engine import Engine
 from lisan_deploy.training.actor import build_actor
 

@@ -1,9 +1,10 @@
 """The bit-true fixed-point forward: a float SpikingActor computed exactly as its integer netlist runs.
 
-docs/fixed-point.md defines the integer actor; `exporters/quantize.py` turns float parameters into its
-integers (numpy) and `runtime/engine.py` runs them. This module does both in torch, on every call, from
-the actor's current float parameters and a `FixedPointConfig` (weight width, the exponent K of each
-spiking layer), so that TD3 or distillation can train the integer actor itself:
+docs/fixed-point.md defines the integer actor; `lisan_deploy/fixedpoint/quantize.py` turns float
+parameters into its integers (numpy) and `runtime/engine.py` runs them. This module takes the integers
+from that quantizer on every call, from the actor's current float parameters and a `FixedPointConfig`
+(weight width, the exponent K of each spiking layer), and runs them in torch, so that TD3 or
+distillation can train the integer actor itself:
 
     values     every observation integer, encoder spike, current, voltage, spike, count, pre-activation
                and `action_int` is the engine's, and the action is the engine's float32 bits
@@ -33,11 +34,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from lisan_deploy.config import OBS_NORM_EPS, FixedPointConfig
+from lisan_deploy.config import ActorConfig, FixedPointConfig
 from lisan_deploy.errors import LisanError
+from lisan_deploy.fixedpoint import IntegerLIF
+from lisan_deploy.fixedpoint.arith import ACTION_FRAC_BITS, DECAY_ONE, STATE_MAX
+from lisan_deploy.fixedpoint.quantize import OBS_FRAC_BITS, STIM_BITS, decoder_scales, neuron_scales, quantize_actor
 from lisan_deploy.fixedpoint.reset import Reset
-from lisan_deploy.fixedpoint.arith import ACTION_FRAC_BITS, DECAY_ONE, INT32_MAX, STATE_MAX, quantize_decay, symmetric_limit
+from lisan_deploy.float_spec import FloatLayer
 
+from .actor_spec import spec_from_actor
 from .neurons import NeuronParams, SpikingRecurrence, recurrence_backward
 
 
@@ -60,7 +65,7 @@ def straight_through(carrier: torch.Tensor, value: torch.Tensor) -> torch.Tensor
     return _ValueOf.apply(carrier, value) if carrier.requires_grad else value
 
 
-# -- the integers of one actor, quantized in torch ----------------------------------------------------
+# -- the integers of one actor, as torch tensors ------------------------------------------------------
 @dataclass
 class IntegerLayer:
     """One spiking layer's integers (float64 tensors holding integers) and its gradient carriers."""
@@ -86,7 +91,7 @@ class IntegerLayer:
 
 @dataclass
 class IntegerActor:
-    """Every integer of a netlist, from the float actor's parameters (mirrors exporters/quantize.py)."""
+    """Every integer of a netlist, as torch tensors, with the float scales that dequantize them."""
 
     gain: torch.Tensor            # (obs_dim,) float32
     offset: torch.Tensor          # (obs_dim,) float32
@@ -106,114 +111,57 @@ class IntegerActor:
     action_step: torch.Tensor     # float32 scalar: action_limit / 2^14
 
 
-_TABLES: dict[str, torch.Tensor] = {}
-
-
-def _table(name: str, build) -> torch.Tensor:
-    """The encoder's Gaussian and the decoder's tanh table (fixed by the format), built once."""
-    if name not in _TABLES:
-        _TABLES[name] = torch.from_numpy(build().astype(np.int64))
-    return _TABLES[name]
-
-
-def _round(x: torch.Tensor) -> torch.Tensor:
-    return torch.round(x)  # half to even, as np.rint
+def _tensor(a: np.ndarray, dtype: type) -> torch.Tensor:
+    return torch.from_numpy(a.astype(dtype))
 
 
 def quantize(actor, fp: FixedPointConfig, norm=None) -> IntegerActor:
-    """The integers of `actor` at `fp`, computed as exporters/quantize.py computes them (same float64
-    operations in the same order, so the same integers; tests/test_bit_true.py compares them).
+    """The integers of `actor` at `fp`: the quantizer's (lisan_deploy/fixedpoint/quantize.py), so the
+    netlist's, as torch tensors with the gradient carriers of the straight-through backward.
     `norm`: the observation statistics to fold in (default the actor's own)."""
-    from lisan_deploy.exporters.quantize import (GAUSS_TABLE_FRAC_BITS, OBS_FRAC_BITS, STIM_BITS, TANH_TABLE_FRAC_BITS,
-                                    gaussian_table, observation_clip, tanh_table)
-
-    cfg = actor.config
-    if len(fp.weight_shifts) != len(actor.layers):
-        raise LisanError(f"fixed-point configuration has {len(fp.weight_shifts)} weight exponents for "
-                         f"{len(actor.layers)} spiking layers")
-    norm = actor.obs_norm if norm is None else norm
-    d64 = lambda t: t.detach().double()  # noqa: E731
-    mu, sigma = d64(actor.encoder.mean)[0], d64(actor.encoder.std)[0]
-
-    # observation: folded normalisation
-    F = OBS_FRAC_BITS
-    mean = d64(norm.mean) if cfg.obs_norm else torch.zeros(cfg.obs_dim, dtype=torch.float64)
-    inv_std = 1.0 / torch.sqrt(d64(norm.var) + OBS_NORM_EPS) if cfg.obs_norm else torch.ones_like(mean)
-    gain = (inv_std * (1 << F)).float()
-    offset = (-mean * gain.double()).float()
-    clip = observation_clip(cfg, mu.numpy(), sigma.numpy())
-    q_max = int(round(clip * (1 << F)))
-
-    # encoder
-    centers = _round(mu * (1 << F))
-    width = sigma.abs()
-    if bool((width < 1e-6).any()):
-        raise LisanError("a receptive field has (almost) zero width: cannot quantize the encoder")
-    d_max = q_max + int(centers.abs().max())
-    factor = 2.0 ** (GAUSS_TABLE_FRAC_BITS - F) / width
-    f_max = float(factor.max())
-    shift = 20
-    while shift > 1 and d_max * np.rint(f_max * 2 ** shift) + 2 ** (shift - 1) > INT32_MAX:
-        shift -= 1
-    inv_width = _round(factor * 2 ** shift)
-
-    # spiking layers
-    limit = symmetric_limit(fp.bits)
-    layers = []
-    for i, (layer, K) in enumerate(zip(actor.layers, fp.weight_shifts)):
-        name = f"hidden{i + 1}" if i < len(cfg.hidden) else "output"
-        input_shift = STIM_BITS if (i == 0 and cfg.coding == "pop") else 0
-        w, b = d64(layer.ff.weight), d64(layer.ff.bias)
-        lat_float = layer.effective_lateral()
-        m = torch.maximum(w.abs().amax(1), b.abs())
-        if lat_float is not None:
-            m = torch.maximum(m, d64(lat_float).abs().amax(1))
-        scale = limit / torch.clamp_min(m, 1e-12)
-        state_scale = scale * (1 << K)
-        q = lambda x: _round(x * scale[:, None]).clamp_(-limit, limit)  # noqa: E731
-        wq = q(w)
-        row_max = int(wq.abs().sum(1).max()) * (1 << input_shift)
-        exact = torch.float32 if row_max < 2 ** 24 else torch.float64
-        threshold = _round(cfg.threshold * state_scale)
-        n = wq.shape[0]
-        spike_matrix = torch.zeros(n, n, dtype=torch.float64)
-        lat_q = decrement = lat_grad = None
-        if lat_float is not None:
-            lat_q = q(d64(lat_float))
-            spike_matrix += lat_q * (1 << K)
-            lat_grad = straight_through(lat_float, (lat_q / scale[:, None]).float())
-        if cfg.reset.subtracts_threshold:
-            decrement = _round(cfg.threshold * state_scale * cfg.voltage_decay)
-            spike_matrix -= torch.diag(decrement)
-        da, db = quantize_decay(cfg.current_decay), quantize_decay(cfg.voltage_decay)
-        layers.append(IntegerLayer(
-            name=name, weights=wq.to(exact), bias=_round(b * state_scale), threshold=threshold,
-            spike_matrix=spike_matrix.t().float().contiguous() if (lat_q is not None or decrement is not None) else None,
-            state_scale=state_scale, current_decay=da, voltage_decay=db, hard_reset=cfg.reset.zeroes_voltage,
-            input_shift=input_shift, weight_shift=K, lateral=lat_q, reset_decrement=decrement,
-            weight_grad=straight_through(layer.ff.weight, (wq / scale[:, None]).float()),
-            bias_grad=layer.ff.bias, lateral_grad=lat_grad,
-            params=NeuronParams(da / DECAY_ONE, db / DECAY_ONE, cfg.threshold, cfg.surrogate_window, cfg.reset,
-                                cfg.surrogate)))
-
-    # decoder
-    T = cfg.timesteps
-    wd, bd = d64(actor.decoder.weight), d64(actor.decoder.bias)
-    dec_scale = limit / torch.clamp_min(wd.abs().amax(1), 1e-12)
-    dw = _round(wd * dec_scale[:, None]).clamp_(-limit, limit)
-    db_ = _round(bd * T * dec_scale)
-    p_max = int((dw.abs().sum(1) * T + db_.abs()).max())
-    mult = lambda f: _round(2.0 ** (f + TANH_TABLE_FRAC_BITS) / (T * dec_scale))  # noqa: E731
-    dshift = 24
-    while dshift > 1 and p_max * float(mult(dshift).max()) + 2 ** (dshift - 1) > INT32_MAX:
-        dshift -= 1
+    spec = spec_from_actor(actor, norm)
+    obs, enc, layers, dec = quantize_actor(spec, fp.bits, fp.weight_shifts)
     return IntegerActor(
-        gain=gain, offset=offset, q_max=q_max, centers=centers, inv_width=inv_width, index_shift=shift,
-        gauss_table=_table("gauss", gaussian_table),
-        enc_threshold=int(round(cfg.encoder_threshold * (1 << STIM_BITS))), layers=layers,
-        dec_weights=dw.long(), dec_bias=db_.long(), dec_scale=dec_scale, index_mult=mult(dshift).long(),
-        dec_shift=dshift, tanh_table=_table("tanh", tanh_table),
-        action_step=torch.tensor(np.float32(cfg.act_limit / (1 << ACTION_FRAC_BITS))))
+        gain=torch.from_numpy(obs.gain), offset=torch.from_numpy(obs.offset), q_max=obs.q_max,
+        centers=_tensor(enc.centers, np.float64), inv_width=_tensor(enc.inv_width, np.float64),
+        index_shift=enc.index_shift, gauss_table=_tensor(enc.table, np.int64), enc_threshold=enc.threshold,
+        layers=[_integer_layer(q, f, layer, fp.bits, actor.config)
+                for q, f, layer in zip(layers, spec.layers, actor.layers)],
+        dec_weights=_tensor(dec.weights, np.int64), dec_bias=_tensor(dec.bias, np.int64),
+        dec_scale=torch.from_numpy(decoder_scales(spec.dec_weight, fp.bits)),
+        index_mult=_tensor(dec.index_mult, np.int64), dec_shift=dec.index_shift,
+        tanh_table=_tensor(dec.table, np.int64),
+        action_step=torch.tensor(np.float32(dec.act_limit / (1 << ACTION_FRAC_BITS))))
+
+
+def _integer_layer(q: IntegerLIF, float_layer: FloatLayer, layer, bits: int, cfg: ActorConfig) -> IntegerLayer:
+    """`q`, the quantized form of the torch spiking `layer` (read as `float_layer`), as torch tensors:
+    the spike matrix the recurrence multiplies, and the dequantized weights that carry the gradients
+    to `layer`'s parameters (at the float64 scales s_i the quantizer used)."""
+    scale = torch.from_numpy(neuron_scales(float_layer.weight, float_layer.bias, float_layer.lateral, bits))
+    K = q.weight_shift
+    weights = _tensor(q.weights, np.float64)
+    lateral = decrement = lateral_grad = spike_matrix = None
+    if q.lateral_weights is not None or q.reset_decrement is not None:
+        m = torch.zeros(weights.shape[0], weights.shape[0], dtype=torch.float64)
+        if q.lateral_weights is not None:
+            lateral = _tensor(q.lateral_weights, np.float64)
+            m += lateral * (1 << K)
+            lateral_grad = straight_through(layer.effective_lateral(), (lateral / scale[:, None]).float())
+        if q.reset_decrement is not None:
+            decrement = _tensor(q.reset_decrement, np.float64)
+            m -= torch.diag(decrement)
+        spike_matrix = m.t().float().contiguous()
+    da, db = q.current_decay, q.voltage_decay
+    return IntegerLayer(
+        name=q.name, weights=weights.to(getattr(torch, q.exact_dtype)), bias=_tensor(q.bias, np.float64),
+        threshold=_tensor(q.threshold, np.float64), spike_matrix=spike_matrix, state_scale=scale * (1 << K),
+        current_decay=da, voltage_decay=db, hard_reset=q.reset.zeroes_voltage, input_shift=q.input_shift,
+        weight_shift=K, lateral=lateral, reset_decrement=decrement,
+        weight_grad=straight_through(layer.ff.weight, (weights / scale[:, None]).float()),
+        bias_grad=layer.ff.bias, lateral_grad=lateral_grad,
+        params=NeuronParams(da / DECAY_ONE, db / DECAY_ONE, cfg.threshold, cfg.surrogate_window, cfg.reset,
+                            cfg.surrogate))
 
 
 # -- the integer stages (no gradient) -----------------------------------------------------------------
@@ -351,8 +299,6 @@ def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, 
     q = quantize_observation(ia, obs)
     a_int, enc = encoder_integers(ia, q, cfg.coding, T)
     grad = torch.is_grad_enabled() and not trace  # a trace reports integers; it carries no gradient
-    from lisan_deploy.exporters.quantize import OBS_FRAC_BITS, STIM_BITS
-
     if grad:  # the float encoder at the quantized observation carries the gradient to mu and sigma
         z = (q / (1 << OBS_FRAC_BITS)).float()
         a_float = actor.encoder.stimulation(z)
@@ -391,9 +337,6 @@ def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, 
 def fixed_point_config(actor, bits: int) -> FixedPointConfig:
     """The exponents K that post-training export picks for `actor` at `bits` (the bound analysis):
     where fine-tuning starts."""
-    from lisan_deploy.exporters.float_spec import spec_from_actor
-    from lisan_deploy.exporters.quantize import quantize_actor
-
     _, _, layers, _ = quantize_actor(spec_from_actor(actor), bits)
     return FixedPointConfig(bits, tuple(layer.weight_shift for layer in layers))
 

@@ -118,9 +118,10 @@ class IntegerBehaviour:
 
 def integer_engine(actor, fp: FixedPointConfig, env_id: str):
     """The numpy engine of the netlist that `lisan-export` writes for `actor` at `fp`."""
-    from lisan_deploy.exporters.float_spec import spec_from_actor
-    from lisan_deploy.exporters.netlist_export import build_netlist
+    from lisan_deploy.netlist import build_netlist
     from lisan_deploy.runtime.engine import Engine
+
+    from .actor_spec import spec_from_actor
 
     net = build_netlist(spec_from_actor(actor), fp.bits, {"preset": actor.config.preset, "env_id": env_id},
                         weight_shifts=fp.weight_shifts)

@@ -8,9 +8,13 @@ that its `run` method executes in numpy:
     encoder      GaussianEncoder: integer receptive fields (a table) and integer integrate-and-fire
     lif          IntegerLIF: a layer of integer current-based LIF neurons, hard/soft reset, lateral
     decoder      IntegerDecoder: spike counts -> integer pre-activation -> tanh table -> action
+    bounds       the static bound analysis: which integer can reach what magnitude
+    quantize     the quantizer: a float actor (lisan_deploy/float_spec.py) to these dataclasses
 
-The exporter (`exporters/`) fills these dataclasses from a float actor and builds the integer ONNX
-graph from the same fields; the runtime (`runtime/engine.py`) chains their `run` methods.
+The netlist (lisan_deploy/netlist.py) and the bit-true torch forward (training/bit_true.py) take
+their integers from `quantize`; the exporter (`exporters/`) builds the integer ONNX graph from the
+same fields, and the runtime (`runtime/engine.py`) chains their `run` methods. `quantize` is not
+imported here: it reads lisan_deploy.config, which imports this package.
 """
 
 from .arith import ACTION_FRAC_BITS, DECAY_BITS, DECAY_ONE, STATE_BITS, STATE_MAX, div_trunc, div_trunc_pow2, saturate

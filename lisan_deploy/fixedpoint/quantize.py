@@ -1,7 +1,11 @@
-"""Quantizers: pure functions from a float specification to the integer primitives of the netlist.
+"""The quantizer: pure functions from a float specification (lisan_deploy/float_spec.py) to the integer
+primitives of this package.
 
-Each function takes float arrays and bit widths and returns a frozen integer dataclass from
-lisan_deploy.fixedpoint; nothing is stored between calls. docs/fixed-point.md explains the choices.
+Each function takes float arrays and bit widths and returns integers, or a frozen integer dataclass;
+nothing is stored between calls. "Rounded" means round half to even (np.rint) throughout, in float64
+unless a docstring says otherwise. docs/fixed-point.md explains the choices. The bit-true torch forward
+(training/bit_true.py) takes its integers from these functions too, so that the integer actor trained
+and the integer actor exported are one.
 """
 
 from __future__ import annotations
@@ -10,16 +14,17 @@ import math
 
 import numpy as np
 
-from lisan_deploy.config import ActorConfig
+from lisan_deploy.config import OBS_NORM_EPS, ActorConfig
 from lisan_deploy.errors import LisanError
-from lisan_deploy.fixedpoint import GaussianEncoder, IntegerDecoder, IntegerLIF, ObservationQuantizer
-from lisan_deploy.fixedpoint.arith import ACTION_FRAC_BITS, INT32_MAX, STATE_MAX, quantize_decay, symmetric_limit
-from lisan_deploy.fixedpoint.bounds import layer_bounds
-from lisan_deploy.fixedpoint.encoder import CODINGS as DEPLOYABLE_CODINGS
-from lisan_deploy.fixedpoint.lif import lateral_mask
-from lisan_deploy.config import OBS_NORM_EPS as EPS
+from lisan_deploy.float_spec import FloatActorSpec, FloatLayer
 
-from .float_spec import FloatActorSpec, FloatLayer
+from .arith import ACTION_FRAC_BITS, INT32_MAX, STATE_MAX, quantize_decay, symmetric_limit
+from .bounds import layer_bounds
+from .decoder import IntegerDecoder
+from .encoder import CODINGS as DEPLOYABLE_CODINGS
+from .encoder import GaussianEncoder
+from .lif import IntegerLIF, lateral_mask
+from .observation import ObservationQuantizer
 
 OBS_FRAC_BITS = 10         # F: the normalised observation in steps of 2^-10
 STIM_BITS = 12             # E: encoder stimulation 1.0 = 4096
@@ -31,8 +36,11 @@ TANH_TABLE_RANGE = 6       # tanh table covers [-6, 6]; tanh(6) rounds to 1.0 at
 
 def quantize_observation(mean: np.ndarray, var: np.ndarray | None, clip: float,
                          frac_bits: int = OBS_FRAC_BITS) -> ObservationQuantizer:
-    """Fold z = clip((x - mean) / sqrt(var + eps), -clip, clip) into one float32 multiply-add (var None: z = x)."""
-    inv_std = np.ones_like(mean) if var is None else 1.0 / np.sqrt(np.asarray(var, np.float64) + EPS)
+    """Fold z = clip((x - mean) / sqrt(var + eps), -clip, clip) into one float32 multiply-add (var None: z = x).
+
+    gain = float32(2^F / sqrt(var + eps)), offset = float32(-mean * gain) (the product in float64),
+    q_max = round(clip 2^F) (Python's round)."""
+    inv_std = np.ones_like(mean) if var is None else 1.0 / np.sqrt(np.asarray(var, np.float64) + OBS_NORM_EPS)
     gain = (inv_std * (1 << frac_bits)).astype(np.float32)
     offset = (-np.asarray(mean, np.float64) * gain.astype(np.float64)).astype(np.float32)
     return ObservationQuantizer(gain, offset, frac_bits, int(round(clip * (1 << frac_bits))))
@@ -49,6 +57,13 @@ def gaussian_table(frac_bits: int = GAUSS_TABLE_FRAC_BITS, stim_bits: int = STIM
 
 def quantize_encoder(mu: np.ndarray, sigma: np.ndarray, coding: str, timesteps: int, threshold: float,
                      obs_frac_bits: int, q_max: int) -> GaussianEncoder:
+    """The Gaussian receptive fields as integers on the quantized observation's grid.
+
+    centers = round(mu 2^F); the table index of |q - center| is (|q - center| inv_width + 2^(R-1)) >> R
+    with inv_width = round(2^(G - F) / |sigma| 2^R), R the largest shift in 1..20 at which the index
+    product stays in int32 for every q up to q_max; the spike threshold is round(threshold 2^E).
+    Refused: a coding that needs a random number generator on chip, a zero width, fields that cannot
+    be indexed in int32."""
     if coding not in DEPLOYABLE_CODINGS:
         raise LisanError(f"coding {coding!r} cannot be exported: it needs a random number generator on chip, "
                          f"which this netlist version does not specify ({' and '.join(DEPLOYABLE_CODINGS)} deploy)")
@@ -70,7 +85,8 @@ def quantize_encoder(mu: np.ndarray, sigma: np.ndarray, coding: str, timesteps: 
 
 
 def neuron_scales(weight: np.ndarray, bias: np.ndarray, lateral: np.ndarray | None, bits: int) -> np.ndarray:
-    """One scale per target neuron i over its feedforward row, its incoming lateral row and its bias."""
+    """One scale per target neuron i over its feedforward row, its incoming lateral row and its bias:
+    s_i = (2^(bits-1) - 1) / max(|W_i|, |b_i|, |W_N,i|), float64 (a zero row counts as 1e-12)."""
     m = np.maximum(np.abs(weight).max(1), np.abs(bias))
     if lateral is not None:
         m = np.maximum(m, np.abs(lateral).max(1))
@@ -79,9 +95,12 @@ def neuron_scales(weight: np.ndarray, bias: np.ndarray, lateral: np.ndarray | No
 
 def quantize_layer(name: str, layer: FloatLayer, cfg: ActorConfig, bits: int, input_shift: int = 0,
                    weight_shift: int | None = None) -> IntegerLIF:
-    """One spiking layer. Weights: `bits`-bit mantissas at one scale s_i per target neuron. State,
-    bias and threshold count in units of 1 / (s_i 2^K); K (the weight exponent) is, unless given,
-    the largest in 0..MAX_WEIGHT_SHIFT for which the bound analysis shows no saturation."""
+    """One spiking layer. Weights (feed-forward and lateral): round(w s_i), clipped to `bits`-bit
+    mantissas, at one scale s_i per target neuron (`neuron_scales`). State, bias and threshold count in
+    units of 1 / (s_i 2^K): bias round(b s_i 2^K), threshold round(theta s_i 2^K), the soft reset's
+    decrement round(theta s_i 2^K beta); the decays are 12-bit fractions (`quantize_decay`). K (the
+    weight exponent) is, unless given, the largest in 0..MAX_WEIGHT_SHIFT for which the bound analysis
+    shows no saturation. Refused: thresholds below 1 or beyond the state width."""
     if weight_shift is None:
         for k in range(MAX_WEIGHT_SHIFT, -1, -1):
             candidate = quantize_layer(name, layer, cfg, bits, input_shift, k)
@@ -119,15 +138,25 @@ def _max_row_sum(w: np.ndarray, x_max: int) -> int:
 
 
 def tanh_table() -> np.ndarray:
+    """TABLE[i + L] = round(tanh(i 2^-G) 2^14) for i in -L..L, L = TANH_TABLE_RANGE 2^G."""
     L = TANH_TABLE_RANGE << TANH_TABLE_FRAC_BITS
     x = np.arange(-L, L + 1, dtype=np.float64) / (1 << TANH_TABLE_FRAC_BITS)
     return np.rint(np.tanh(x) * (1 << ACTION_FRAC_BITS)).astype(np.int32)
 
 
+def decoder_scales(weight: np.ndarray, bits: int) -> np.ndarray:
+    """One scale per action j over its row of decoder weights: s_j = (2^(bits-1) - 1) / max|W_j|, float64."""
+    return symmetric_limit(bits) / np.maximum(np.abs(weight).max(1), 1e-12)
+
+
 def quantize_decoder(weight: np.ndarray, bias: np.ndarray, timesteps: int, act_limit: float,
                      bits: int) -> IntegerDecoder:
+    """Weights round(W s_j), clipped to `bits`-bit mantissas (`decoder_scales`); bias round(b T s_j)
+    (the counts sum T timesteps); index multiplier R_j = round(2^(f+G) / (T s_j)) with f the largest
+    shift in 1..24 at which the largest pre-activation times R_j stays in int32. Refused: a
+    pre-activation that does not fit int32."""
     limit = symmetric_limit(bits)
-    scale = limit / np.maximum(np.abs(weight).max(1), 1e-12)
+    scale = decoder_scales(weight, bits)
     w = np.clip(np.rint(weight * scale[:, None]), -limit, limit).astype(np.int64)
     b = np.rint(bias * timesteps * scale).astype(np.int64)
     p_max = int((np.abs(w).sum(1) * timesteps + np.abs(b)).max())
