@@ -37,7 +37,7 @@ def original_checkpoint(netlist, log_path: Path | None) -> str:
     """Where the checkpoint that `netlist` was exported from is, in words: its path where it lies where
     lisan-export and lisan-run put things by default (beside the netlist, whose default log folder is beside
     it too) and its content matches, else the file name the netlist records."""
-    from .netlist_export import file_sha256
+    from lisan_deploy.provenance import file_sha256
 
     name = netlist.provenance.get("checkpoint")
     if not name:
@@ -80,7 +80,7 @@ class FloatReference:
         else:
             from lisan_deploy.training.checkpoint import checkpoint_fixed_point, load_actor
 
-            from .netlist_export import file_sha256
+            from lisan_deploy.provenance import file_sha256
 
             self.actor, ckpt = load_actor(path)
             # A fixed-point checkpoint is compared as what it was trained as: its bit-true forward.

@@ -1,5 +1,6 @@
-"""The versions a figure was measured under: written into every netlist's provenance, every MCAP log's
-metadata and the top of every benchmarks/results file, so that a figure says what produced it.
+"""Provenance: the versions a figure was measured under (written into every netlist's provenance, every
+MCAP log's metadata and the top of every benchmarks/results file, so that a figure says what produced
+it), and the content hash of a file a netlist came from.
 
 Read from the installed distributions' metadata (importlib.metadata), so that nothing is imported:
 the runtime records torch's version without importing torch.
@@ -7,8 +8,10 @@ the runtime records torch's version without importing torch.
 
 from __future__ import annotations
 
+import hashlib
 import platform
 from importlib import metadata
+from pathlib import Path
 
 PACKAGES = ("numpy", "torch", "mujoco", "gymnasium", "onnxruntime")
 
@@ -27,3 +30,12 @@ def environment_versions() -> dict[str, str]:
 def versions_line() -> str:
     """One line for the top of a results file: `# versions: python 3.11.7, numpy 2.4.6, ...`."""
     return "# versions: " + ", ".join(f"{k} {v}" for k, v in environment_versions().items())
+
+
+def file_sha256(path: str | Path) -> str:
+    """The SHA-256 of a file's bytes, hex (read in 1 MiB chunks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

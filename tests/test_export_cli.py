@@ -168,8 +168,9 @@ def test_a_dan_actor_exports_to_float_onnx_that_acts_as_the_torch_actor(runs):
     ("missing file", "not found"),
     ("corrupt checkpoint", "not a readable checkpoint"),
     ("plain state dict", "not a lisan-deploy actor checkpoint"),
-    ("dan preset", "DAN actor (an MLP, no spiking neurons): it has no integer spiking netlist (--int8/--bits)"),
-    ("dan nir", "DAN actor (an MLP, no spiking neurons): NIR here carries spiking layers"),
+    ("dan preset", "DAN actor (an MLP, no spiking neurons): it has no integer spiking netlist; it exports to "
+                   "float ONNX (lisan-export without --int8/--bits/--nir writes its float ONNX model)"),
+    ("dan nir", "DAN actor (an MLP, no spiking neurons): it has no NIR graph (NIR here carries spiking layers)"),
     ("int8 and bits 4", "--int8 means --bits 8"),
 ])
 def test_bad_input_gives_one_line(runs, case, needle):

@@ -11,15 +11,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE_DIRS = ("lisan_deploy", "runtime", "exporters", "training")
 MAX_LINES = 80
 
-# Functions known to be longer than MAX_LINES, as (file, function): each is being shrunk by its
-# owner, who removes its entry then (or names its new place, if it moves while still long). The list
-# only shrinks until it is empty: nothing is added to it, and an entry whose function is within the
-# limit, or not found, fails test_every_known_long_function_is_still_long until it is edited.
-KNOWN_LONG_FUNCTIONS = (
-    ("exporters/cli.py", "main"),
-    ("exporters/verify.py", "main"),
-    ("runtime/cli.py", "main"),
-)
+# Functions allowed to be longer than MAX_LINES, as (file, function): none. An entry would have to stay
+# long to stay listed (test_every_known_long_function_is_still_long), so the list cannot rot.
+KNOWN_LONG_FUNCTIONS: tuple[tuple[str, str], ...] = ()
 
 
 def _functions(node: ast.AST, path: str, prefix: str = ""):

@@ -158,5 +158,5 @@ def test_nir_of_a_dan_checkpoint_is_one_line(tmp_path):
     res = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.export", str(ROOT / "examples/hopper-dan/actor.pt"),
                           "--nir", "--out-dir", str(tmp_path)], capture_output=True, text=True)
     assert_one_line_error(res, "lisan-export", "is a DAN actor", "NIR here carries spiking layers",
-                          "without --nir writes its float ONNX model")
+                          "without --int8/--bits/--nir writes its float ONNX model")
     assert not list(tmp_path.iterdir())

@@ -55,7 +55,7 @@ def test_netlists_of_one_name_in_two_folders_get_two_default_logs(tmp_path_facto
 def test_the_default_log_folder_never_takes_the_netlists_own_name():
     from pathlib import Path
 
-    from lisan_deploy.cli.run import default_log_dir
+    from lisan_deploy.runtime.deploy import default_log_dir
 
     assert default_log_dir(Path("runs/A/best.int8.netlist.json")) == Path("runs/A/best.int8")
     assert default_log_dir(Path("edited.json")) == Path("edited")

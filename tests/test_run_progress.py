@@ -49,7 +49,8 @@ def test_a_cap_below_the_limit_says_nothing_and_fills_the_bar(tmp_path_factory):
 def test_the_bar_counts_episodes_with_the_current_step_beside_it():
     from types import SimpleNamespace
 
-    from lisan_deploy.cli.run import Progress, capped_max_steps, env_limit
+    from lisan_deploy.cli.run import Progress
+    from lisan_deploy.runtime.deploy import capped_max_steps, env_limit
 
     class Bar:
         def __init__(self, **kw):
