@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from lisan_deploy.atomic import refuse_existing, write_bytes_atomic, write_text_atomic
+from lisan_deploy.config import Architecture
 from lisan_deploy.errors import LisanError
 
 
@@ -97,7 +98,7 @@ def _width(actor, ckpt: dict, ckpt_path: Path, opts: ExportOptions):
     from lisan_deploy.training.checkpoint import checkpoint_fixed_point
 
     bits = opts.bits
-    if actor.config.architecture == "dan" and (bits is not None or opts.nir):
+    if actor.config.architecture is Architecture.DAN and (bits is not None or opts.nir):
         what = "integer spiking netlist" if bits is not None else "NIR graph (NIR here carries spiking layers)"
         raise NoSpikingLayers(f"{ckpt_path} is a DAN actor (an MLP, no spiking neurons): it has no {what}; "
                               "it exports to float ONNX")
@@ -135,7 +136,7 @@ def export_checkpoint(checkpoint: str | Path, opts: ExportOptions = ExportOption
     if bits is None:
         from .onnx_float import build_float_onnx
 
-        spec = mlp_spec_from_actor(actor) if actor.config.architecture == "dan" else spec_from_actor(actor)
+        spec = mlp_spec_from_actor(actor) if actor.config.architecture is Architecture.DAN else spec_from_actor(actor)
         write_bytes_atomic(outputs.float_onnx, build_float_onnx(spec).SerializeToString())
         result.written.append(outputs.float_onnx)
         return result

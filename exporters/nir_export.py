@@ -33,7 +33,9 @@ from __future__ import annotations
 import numpy as np
 
 from lisan_deploy import __version__
+from lisan_deploy.config import Architecture
 from lisan_deploy.errors import LisanError
+from lisan_deploy.fixedpoint.encoder import Coding
 
 DT = 1e-4  # snnTorch's fixed import step; Norse takes it as an argument
 LAYOUT = "affine-cubalif/v1"
@@ -53,11 +55,11 @@ def nir_graph(actor, dt: float = DT):
     """A NIRGraph of `actor` (a training.actor.SpikingActor), metadata included."""
     nir = _require_nir()
     cfg = actor.config
-    if cfg.architecture != "spiking":
+    if cfg.architecture is not Architecture.SPIKING:
         raise LisanError(f"a {cfg.preset} actor has no spiking layers to export to NIR")
-    lateral = cfg.lateral != "none"
-    if cfg.coding != "pop-det":
-        raise LisanError(f"coding {cfg.coding!r}: the NIR export carries the deterministic encoder (pop-det) only")
+    lateral = cfg.lateral.connects
+    if cfg.coding is not Coding.POP_DET:
+        raise LisanError(f"coding {cfg.coding.value!r}: the NIR export carries the deterministic encoder (pop-det) only")
     if not (cfg.current_decay < 1 and cfg.voltage_decay < 1):
         raise LisanError("decays of 1 have no continuous-time time constant")
     f32 = lambda t: np.asarray(t.detach().cpu().numpy(), np.float32)  # noqa: E731

@@ -18,6 +18,7 @@ import torch
 
 from lisan_deploy.config import OBS_NORM_EPS
 from lisan_deploy.errors import LisanError
+from lisan_deploy.fixedpoint.reset import Reset
 
 SIMULATORS = ("norse", "snntorch")
 
@@ -34,7 +35,7 @@ class NirPolicy:
 
         if meta.get("layout") not in LAYOUTS:
             raise LisanError(f"{source}: not a lisan-export NIR graph (layout {meta.get('layout')!r})")
-        self.meta, self.T, self.soft = meta, int(meta["timesteps"]), meta["reset"] == "soft"
+        self.meta, self.T, self.soft = meta, int(meta["timesteps"]), meta["reset"] == Reset.SOFT
         self.exact = True
         t = lambda k: torch.as_tensor(np.asarray(meta[k]))  # noqa: E731
         self.obs_mean, self.obs_var = t("obs_mean").double(), t("obs_var").double()

@@ -59,7 +59,7 @@ def build_float_onnx(spec: FloatActorSpec | FloatMLPSpec) -> onnx.ModelProto:
     a = g.op("Exp", g.op("Div", g.op("Mul", g.op("Mul", diff, diff), g.const(_f32(-0.5))),
                          g.const(_f32(spec.enc_std ** 2), "enc_var")))
     a = g.op("Reshape", a, g.const(np.array([-1, cfg.in_pop_dim], np.int64)))
-    if cfg.coding == "pop":
+    if cfg.coding.graded:
         inputs = [a] * T
     else:
         inputs, u, theta = [], None, g.const(_f32(cfg.encoder_threshold))

@@ -37,7 +37,7 @@ def build_integer_onnx(netlist: Netlist, debug_outputs: bool = True) -> onnx.Mod
     q = _observation(g, netlist.observation)
     debug: Debug = [(q, "obs_int", INT32, ["batch", netlist.obs_dim])]
     inputs = _encoder(g, netlist.encoder, q, debug)
-    graded = netlist.encoder.coding == "pop"
+    graded = netlist.encoder.coding.graded
     for li, layer in enumerate(netlist.layers):
         inputs = _spiking_layer(g, li, layer, inputs, graded and li == 0, debug)
     dec = netlist.decoder
@@ -79,7 +79,7 @@ def _encoder(g: GraphBuilder, e, q: str, debug: Debug) -> list[str]:
     j = g.op("Min", j, g.const(_i32(e.table.size - 1)))
     a = g.op("Gather", g.const(e.table, "enc_table"), j, axis=0)
     a = g.op("Reshape", a, g.const(np.array([-1, e.size], np.int64)))
-    if e.coding == "pop":
+    if e.coding.graded:
         inputs = [a] * e.timesteps
     else:
         inputs, u = [], None
@@ -131,7 +131,7 @@ def _neurons(g: GraphBuilder, layer, ff: list[str], state: tuple[str, str, str])
     da, db = g.const(_i32(layer.current_decay)), g.const(_i32(layer.voltage_decay))
     theta = g.const(layer.threshold, f"{layer.name}_threshold")
     lat = None
-    if layer.lateral_topology != "none":
+    if layer.lateral_topology.connects:
         lat = g.const(np.ascontiguousarray(layer.lateral_weights.T), f"{layer.name}_lateral")
     dec_r = g.const(layer.reset_decrement, f"{layer.name}_reset") if layer.reset.subtracts_threshold else None
     c = v = s = None

@@ -12,6 +12,7 @@ from typing import Callable
 
 import numpy as np
 
+from lisan_deploy.config import Architecture
 from lisan_deploy.errors import LisanError, shorten
 from lisan_deploy.runtime.raster import unpack_layer
 
@@ -95,7 +96,7 @@ class FloatReference:
                                  f"against {original} (sha256 {exported_from[:12]}, train step "
                                  f"{netlist.provenance.get('train_step', '?')})")
             cfg = self.actor.config
-            if cfg.architecture != "spiking":
+            if cfg.architecture is not Architecture.SPIKING:
                 raise LisanError(f"{path}: a {cfg.preset} actor has no spikes to compare")
             sizes = [layer.size for layer in netlist.layers]
             if (cfg.obs_dim, cfg.act_dim, list(cfg.spiking_sizes), cfg.timesteps) != (

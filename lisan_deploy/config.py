@@ -1,5 +1,5 @@
 """Configuration as plain data (no torch): the actor and the named presets of the LISAN paper, the
-fixed-point configuration, TD3's hyperparameters and fixed-point fine-tuning's.
+fixed-point configuration, TD3's hyperparameters and fixed-point fine-tuning's, and the runtime's backends.
 
 An `ActorConfig` fully describes an actor network: the training code builds a torch module from it,
 the exporter reads it to quantize, and it travels in every checkpoint as a plain dict. `TD3Config` is
@@ -9,18 +9,25 @@ the update of training/td3.py's hyperparameters, `FineTuneConfig` that of traini
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 from dataclasses import dataclass
 
+from .choice import Choice
 from .errors import LisanError
+from .fixedpoint.arith import weight_bits_problem
+from .fixedpoint.encoder import Coding
+from .fixedpoint.lif import LateralTopology
+from .fixedpoint.reset import Reset
 
-from .fixedpoint.reset import RESETS, Reset
 
-CODINGS = ("pop", "pop-det", "pop-poisson", "pop-uniform")
+class Architecture(Choice):
+    """What kind of network the actor is."""
+
+    SPIKING = "spiking"  # population-coded spiking network (LISAN, PopSAN)
+    DAN = "dan"          # deep MLP actor, TD3's own (no spikes: float ONNX only)
 
 
-class Surrogate(str, enum.Enum):
+class Surrogate(Choice):
     """The derivative dO/dV that training uses in place of the spike's (a step, whose derivative is zero
     almost everywhere). The forward spike O = [V > Vth] is the same under every shape, and so is the
     actor that is exported and deployed: the surrogate shapes only how the weights were learned. With
@@ -42,9 +49,19 @@ class Surrogate(str, enum.Enum):
         return list(Surrogate).index(self)
 
 
-SURROGATES = tuple(s.value for s in Surrogate)
-LATERALS = ("none", "full", "band")
-ARCHITECTURES = ("spiking", "dan")
+class Backend(Choice):
+    """What runs a netlist in closed loop (runtime/backends.py)."""
+
+    NUMPY = "numpy"  # the runtime engine, runtime/engine.py
+    ONNX = "onnx"    # the integer ONNX model written by lisan-export beside the netlist, in onnxruntime
+    C = "c"          # C99 generated from the netlist, compiled by the system compiler, called by ctypes
+
+
+# The names of each choice, for flag help texts (lisan-train).
+CODINGS, LATERALS, RESETS, SURROGATES = Coding.values(), LateralTopology.values(), Reset.values(), Surrogate.values()
+# The actor fields that hold a choice, by the enum that names its values.
+ACTOR_CHOICES = {"architecture": Architecture, "coding": Coding, "reset": Reset, "lateral": LateralTopology,
+                 "surrogate": Surrogate}
 
 
 def check_config(what: str, checks: list[tuple[bool, str]]) -> None:
@@ -62,12 +79,12 @@ class ActorConfig:
     """
 
     preset: str = "lisan"
-    architecture: str = "spiking"  # "spiking" (population-coded SNN) or "dan" (deep MLP actor)
+    architecture: Architecture = Architecture.SPIKING
     hidden: tuple[int, ...] = (256, 256)
     # population coding
     encoder_pop: int = 10
     decoder_pop: int = 10
-    coding: str = "pop-det"
+    coding: Coding = Coding.POP_DET
     mean_range: tuple[float, float] = (-3.0, 3.0)
     std_init: float = math.sqrt(0.15)
     encoder_threshold: float = 0.999
@@ -77,7 +94,7 @@ class ActorConfig:
     current_decay: float = 0.5
     voltage_decay: float = 0.5
     reset: Reset = Reset.SOFT
-    lateral: str = "full"
+    lateral: LateralTopology = LateralTopology.FULL
     lateral_k: int = 8  # neighbours per neuron for the `band` topology
     lateral_init_std: float = 0.05
     surrogate: Surrogate = Surrogate.RECTANGLE  # the training gradient's shape (Surrogate's docstring)
@@ -93,17 +110,11 @@ class ActorConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         object.__setattr__(self, "mean_range", tuple(float(m) for m in self.mean_range))
-        if self.reset in RESETS:
-            object.__setattr__(self, "reset", Reset(self.reset))
-        if self.surrogate in SURROGATES:
-            object.__setattr__(self, "surrogate", Surrogate(self.surrogate))
+        for name, kind in ACTOR_CHOICES.items():
+            object.__setattr__(self, name, kind.coerce(getattr(self, name)))
         checks = [
-            (self.architecture in ARCHITECTURES, f"architecture must be one of {ARCHITECTURES}, not {self.architecture!r}"),
-            (self.coding in CODINGS, f"coding must be one of {', '.join(CODINGS)}, not {self.coding!r}"),
-            (self.reset in RESETS, f"reset must be one of {', '.join(RESETS)}, not {self.reset!r}"),
-            (self.lateral in LATERALS, f"lateral must be one of {', '.join(LATERALS)}, not {self.lateral!r}"),
-            (self.surrogate in SURROGATES,
-             f"surrogate must be one of {', '.join(SURROGATES)}, not {self.surrogate!r}"),
+            *((isinstance(getattr(self, name), kind), kind.refusal(getattr(self, name), name))
+              for name, kind in ACTOR_CHOICES.items()),
             (len(self.hidden) >= 1 and min(self.hidden) > 0, "hidden needs at least one positive layer size"),
             (self.timesteps >= 1, "timesteps must be at least 1"),
             (self.encoder_pop >= 1 and self.decoder_pop >= 1, "populations must have at least one neuron"),
@@ -121,7 +132,7 @@ class ActorConfig:
              "its numbers must be finite"),
         ]
         check_config("actor configuration", checks)
-        if self.lateral == "band":
+        if self.lateral is LateralTopology.BAND:
             too_small = [n for n in (*self.hidden, self.out_pop_dim if self.act_dim else 0) if 0 < n <= self.lateral_k]
             if too_small:
                 raise LisanError(f"invalid actor configuration: lateral_k={self.lateral_k} needs layers larger than k")
@@ -143,8 +154,8 @@ class ActorConfig:
         d = dataclasses.asdict(self)
         d["hidden"] = list(self.hidden)
         d["mean_range"] = list(self.mean_range)
-        d["reset"] = self.reset.value if isinstance(self.reset, Reset) else self.reset
-        d["surrogate"] = self.surrogate.value if isinstance(self.surrogate, Surrogate) else self.surrogate
+        for name in ACTOR_CHOICES:  # plain strings: a checkpoint never refers to these classes
+            d[name] = getattr(self, name).value
         return d
 
     @classmethod
@@ -161,15 +172,17 @@ class ActorConfig:
 
 
 # Paper defaults (LISAN, Table 1): Vth 0.5, a 0.5, b 0.5, T 5, populations 10, hidden 256-256.
-_SPIKING = dict(architecture="spiking", coding="pop-det", threshold=0.5, current_decay=0.5, voltage_decay=0.5)
+_SPIKING = dict(architecture=Architecture.SPIKING, coding=Coding.POP_DET, threshold=0.5, current_decay=0.5,
+                voltage_decay=0.5)
+_HARD, _SOFT, _NONE, _FULL = Reset.HARD, Reset.SOFT, LateralTopology.NONE, LateralTopology.FULL
 PRESETS: dict[str, dict] = {
-    "dan": dict(architecture="dan", lateral="none", reset="hard"),
-    "popsan": dict(_SPIKING, reset="hard", lateral="none"),
-    "popsan-sr": dict(_SPIKING, reset="soft", lateral="none"),
-    "popsan-li": dict(_SPIKING, reset="hard", lateral="full"),
-    "lisan": dict(_SPIKING, reset="soft", lateral="full"),
+    "dan": dict(architecture=Architecture.DAN, lateral=_NONE, reset=_HARD),
+    "popsan": dict(_SPIKING, reset=_HARD, lateral=_NONE),
+    "popsan-sr": dict(_SPIKING, reset=_SOFT, lateral=_NONE),
+    "popsan-li": dict(_SPIKING, reset=_HARD, lateral=_FULL),
+    "lisan": dict(_SPIKING, reset=_SOFT, lateral=_FULL),
     # The constants of PopSAN's public code (combra-lab/pop-spiking-deep-rl): voltage decay 0.75.
-    "popsan-ref": dict(_SPIKING, reset="hard", lateral="none", voltage_decay=0.75),
+    "popsan-ref": dict(_SPIKING, reset=_HARD, lateral=_NONE, voltage_decay=0.75),
 }
 
 
@@ -184,7 +197,7 @@ SPIKING_TD3_DEFAULTS = {"actor_lr": 1e-4, "actor_lr_warmup": 10_000}
 
 def td3_defaults(actor: ActorConfig) -> dict:
     """The TD3Config fields an actor of this architecture trains with by default beyond TD3Config's."""
-    return dict(SPIKING_TD3_DEFAULTS) if actor.architecture == "spiking" else {}
+    return dict(SPIKING_TD3_DEFAULTS) if actor.architecture is Architecture.SPIKING else {}
 
 
 def preset_config(name: str, **overrides) -> ActorConfig:
@@ -211,8 +224,9 @@ class FixedPointConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "weight_shifts", tuple(int(k) for k in self.weight_shifts))
+        bits_problem = weight_bits_problem(self.bits)
         check_config("fixed-point configuration", [
-            (isinstance(self.bits, int) and 2 <= self.bits <= 8, f"bits must lie in 2..8, not {self.bits}"),
+            (bits_problem is None, f"bits {bits_problem}"),
             (len(self.weight_shifts) >= 1 and all(0 <= k <= 12 for k in self.weight_shifts),
              "weight_shifts needs one K in 0..12 (the netlist schema's range) per spiking layer"),
         ])
@@ -291,7 +305,7 @@ class TD3Config:
         return self.start_steps if self.update_after is None else self.update_after
 
 
-class FineTuneMethod(str, enum.Enum):
+class FineTuneMethod(Choice):
     """How fixed-point fine-tuning trains the integer actor (training/finetune.py's docstring)."""
 
     DISTILL = "distill"
@@ -307,10 +321,12 @@ class FineTuneConfig:
     weight_shifts: tuple[int, ...] = ()  # the exponents K, fixed at the start (post-training export's choice)
 
     def __post_init__(self) -> None:
-        self.method = FineTuneMethod(self.method)
+        self.method = FineTuneMethod.coerce(self.method)
         self.weight_shifts = tuple(int(k) for k in self.weight_shifts)
+        bits_problem = weight_bits_problem(self.bits)
         check_config("fine-tuning configuration", [
-            (isinstance(self.bits, int) and 2 <= self.bits <= 8, f"--fixed-point must lie in 2..8, not {self.bits}"),
+            (isinstance(self.method, FineTuneMethod), FineTuneMethod.refusal(self.method, "method")),
+            (bits_problem is None, f"bits {bits_problem}"),
             (self.critic_warmup >= 0, "critic_warmup must not be negative"),
         ])
 

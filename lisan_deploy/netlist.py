@@ -23,7 +23,9 @@ from .arrays import decode_array, encode_array
 from .atomic import write_text_atomic
 from .errors import LisanError, shorten
 from .fixedpoint import GaussianEncoder, IntegerDecoder, IntegerLIF, ObservationQuantizer
-from .fixedpoint.arith import symmetric_limit
+from .fixedpoint.arith import symmetric_limit, weight_bits_problem
+from .fixedpoint.encoder import Coding
+from .fixedpoint.lif import LateralTopology
 from .fixedpoint.bounds import analyze
 from .fixedpoint.quantize import quantize_actor
 from .fixedpoint.reset import Reset
@@ -79,7 +81,7 @@ class Netlist:
             },
             "observation": {"gain": encode_array(o.gain), "offset": encode_array(o.offset),
                             "frac_bits": o.frac_bits, "q_max": o.q_max},
-            "encoder": {"coding": e.coding, "timesteps": e.timesteps, "centers": encode_array(e.centers),
+            "encoder": {"coding": e.coding.value, "timesteps": e.timesteps, "centers": encode_array(e.centers),
                         "inv_width": encode_array(e.inv_width), "index_shift": e.index_shift,
                         "table": encode_array(e.table), "table_frac_bits": e.table_frac_bits,
                         "stim_bits": e.stim_bits, "threshold": e.threshold},
@@ -125,8 +127,8 @@ def _arr(d: dict, key: str, where: str) -> np.ndarray:
 
 
 def _layer_to_dict(layer: IntegerLIF) -> dict:
-    lateral = {"topology": layer.lateral_topology, "k": layer.lateral_k}
-    if layer.lateral_topology != "none":
+    lateral = {"topology": layer.lateral_topology.value, "k": layer.lateral_k}
+    if layer.lateral_topology.connects:
         lateral["weights"] = encode_array(layer.lateral_weights)
     return {"name": layer.name, "neuron": "cuba-lif", "reset": layer.reset.value, "size": layer.size,
             "fan_in": layer.fan_in, "weights": encode_array(layer.weights), "bias": encode_array(layer.bias),
@@ -134,20 +136,22 @@ def _layer_to_dict(layer: IntegerLIF) -> dict:
             "voltage_decay": layer.voltage_decay, "input_shift": layer.input_shift,
             "weight_shift": layer.weight_shift,
             "reset_decrement": encode_array(layer.reset_decrement) if layer.reset.subtracts_threshold else None,
-            "scale": encode_array(layer.scale), "lateral": lateral, "exact_dtype": layer.exact_dtype}
+            "scale": encode_array(layer.scale), "lateral": lateral, "exact_dtype": layer.exact_dtype.value}
 
 
 def _layer_from_dict(d: dict) -> IntegerLIF:
     where = f"layer {d['name']}"
     lat = d["lateral"]
+    soft = Reset.parse(d["reset"], "reset").subtracts_threshold
+    connects = LateralTopology.parse(lat["topology"], "lateral topology").connects
     layer = IntegerLIF(
         name=d["name"], weights=_arr(d, "weights", where), bias=_arr(d, "bias", where),
         threshold=_arr(d, "threshold", where), current_decay=d["current_decay"], voltage_decay=d["voltage_decay"],
         reset=d["reset"], scale=_arr(d, "scale", where), input_shift=d["input_shift"],
         weight_shift=d["weight_shift"],
-        reset_decrement=_arr(d, "reset_decrement", where) if Reset.parse(d["reset"]).subtracts_threshold else None,
+        reset_decrement=_arr(d, "reset_decrement", where) if soft else None,
         lateral_topology=lat["topology"], lateral_k=lat["k"],
-        lateral_weights=_arr(lat, "weights", where + " lateral") if lat["topology"] != "none" else None,
+        lateral_weights=_arr(lat, "weights", where + " lateral") if connects else None,
         exact_dtype=d["exact_dtype"],
     )
     if (layer.size, layer.fan_in) != (d["size"], d["fan_in"]):
@@ -181,18 +185,19 @@ def semantic_problems(n) -> list[str]:
     problems: list[str] = []
     if not n.layers:
         return ["a netlist needs at least one spiking layer"]
-    if not 2 <= n.weight_bits <= 8:
-        problems.append(f"weight_bits {n.weight_bits} outside 2..8")
+    bits_problem = weight_bits_problem(n.weight_bits)
+    if bits_problem is not None:
+        problems.append(f"weight_bits {bits_problem}")
     enc, obs = n.encoder, n.observation
     if enc.centers.shape[0] != obs.dim:
         problems.append(f"encoder has {enc.centers.shape[0]} observation dimensions, observation {obs.dim}")
     a_max = int(enc.table.max())
-    if enc.coding == "pop-det" and enc.timesteps * a_max <= enc.threshold:
+    if enc.coding is Coding.POP_DET and enc.timesteps * a_max <= enc.threshold:
         problems.append(f"encoder threshold {enc.threshold} is never crossed: at most {enc.timesteps} x {a_max} "
                         f"(timesteps x the table's largest stimulation) = {enc.timesteps * a_max} accumulates, so no "
                         "input spike can ever happen")
     fan_in, previous = enc.size, "the encoder"
-    limit = symmetric_limit(n.weight_bits) if 2 <= n.weight_bits <= 8 else 127
+    limit = symmetric_limit(n.weight_bits) if bits_problem is None else 127
     names = [layer.name for layer in n.layers]
     if len(set(names)) != len(names):
         problems.append(f"layer names repeat: {', '.join(names)}")

@@ -45,7 +45,7 @@ def count_per_sample(netlist, encoder: np.ndarray, spikes: list[np.ndarray],
     """
     T, B = encoder.shape[:2]
     zeros = np.zeros(B, np.int64)
-    graded = netlist.encoder.coding == "pop"
+    graded = netlist.encoder.coding.graded
     rasters = {"encoder": encoder}
     for layer, s in zip(netlist.layers, spikes):
         rasters[layer.name] = s

@@ -1,4 +1,5 @@
-"""The deployable forms behind one interface: `run(obs) -> EngineResult` (spikes included).
+"""The deployable forms behind one interface: `run(obs) -> EngineResult` (spikes included), one per
+member of lisan_deploy.config.Backend:
 
 - `numpy`: runtime/engine.py.
 - `onnx`: the integer ONNX model written by `lisan-export` beside the netlist, run by onnxruntime on
@@ -11,12 +12,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from lisan_deploy.config import Backend
 from lisan_deploy.errors import LisanError, shorten
 from lisan_deploy.netlist import Netlist
 
 from .engine import Engine, EngineResult
-
-BACKENDS = ("numpy", "onnx", "c")
 
 
 class OnnxBackend:
@@ -49,15 +49,16 @@ class OnnxBackend:
                             out["encoder"], spikes)
 
 
-def make_backend(name: str, netlist: Netlist, content_hash: str, netlist_path: str | Path,
+def make_backend(name: Backend | str, netlist: Netlist, content_hash: str, netlist_path: str | Path,
                  onnx_path: str | None = None):
-    if name == "numpy":
+    backend = Backend.coerce(name)
+    if backend is Backend.NUMPY:
         return Engine(netlist)
-    if name == "onnx":
+    if backend is Backend.ONNX:
         default = Path(str(netlist_path).replace(".netlist.json", ".onnx"))
         return OnnxBackend(netlist, content_hash, onnx_path or default)
-    if name == "c":
+    if backend is Backend.C:
         from .c_backend import CBackend
 
         return CBackend(netlist, content_hash)
-    raise LisanError(f"unknown backend {name!r}: choose one of {', '.join(BACKENDS)}")
+    raise LisanError(Backend.refusal(name, "backend"))

@@ -93,7 +93,7 @@ def generate_c(netlist: Netlist, content_hash: str, header_name: str = HEADER_NA
     if not re.fullmatch(r"[0-9a-f]{64}", hash_hex):
         raise LisanError("content hash is not a sha256 hex digest")
     comment = _provenance_comment(netlist, hash_hex)
-    graded = netlist.encoder.coding == "pop"
+    graded = netlist.encoder.coding.graded
     acc_types = [_accumulator_types(layer, spikes_in=not (graded and i == 0)) for i, layer in enumerate(netlist.layers)]
     parts = [comment, _prologue(hash_hex, header_name), _tables(netlist), "\n", _state_and_reset(netlist, acc_types)]
     parts += [_layer_function(i, layer, graded and i == 0, acc_types[i][1]) for i, layer in enumerate(netlist.layers)]
@@ -332,7 +332,7 @@ def _encoder_step_lines(enc) -> list[str]:
     """The encoder's output e at timestep t, recorded in `encoder`: the stimulation itself (pop), or
     integrate-and-fire spikes (pop-det: u += A, e = [u > THETA], u -= THETA e)."""
     m0, theta = enc.size, enc.threshold
-    if enc.coding == "pop":
+    if enc.coding.graded:
         lines = ["        const int32_t *e = enc_x;"]
     else:
         lines = [f"        static int32_t e[{m0}];",

@@ -15,6 +15,7 @@ from typing import Callable
 
 import numpy as np
 
+from lisan_deploy.config import Backend
 from lisan_deploy.errors import LisanError
 
 
@@ -34,7 +35,7 @@ class RunOptions:
     """Seed of the first episode."""
     max_steps: int | None = None
     """Step cap per episode (default: the environment's own limit; capped at it)."""
-    backend: str = "numpy"
+    backend: Backend = Backend.NUMPY
     """numpy (the runtime engine), onnx (the integer ONNX model) or c (the generated C)."""
     onnx: str | Path | None = None
     """The integer ONNX model of the onnx backend (default: beside the netlist)."""
@@ -44,6 +45,11 @@ class RunOptions:
     """The MCAP log to write (None: no log)."""
     force: bool = False
     """Replace an existing log."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "backend", Backend.coerce(self.backend))
+        if not isinstance(self.backend, Backend):
+            raise LisanError(Backend.refusal(self.backend, "backend"))
 
 
 @dataclass
@@ -67,7 +73,7 @@ def default_log_dir(netlist: Path) -> Path:
     return netlist.parent / base
 
 
-def default_log_path(netlist: Path, seed: int, backend: str, out_dir: Path | None = None) -> Path:
+def default_log_path(netlist: Path, seed: int, backend: Backend | str, out_dir: Path | None = None) -> Path:
     """Where a run's log goes by default: <out_dir or default_log_dir(netlist)>/run-s<seed>-<backend>.mcap."""
     return (Path(out_dir) if out_dir else default_log_dir(netlist)) / f"run-s{seed}-{backend}.mcap"
 
@@ -148,7 +154,7 @@ def run_closed_loop(netlist_path: str | Path, opts: RunOptions = RunOptions(), p
     logger = None
     if opts.log is not None:
         meta = {"netlist_content_hash": chash, "env_id": env_id, "seed": opts.seed, "episodes": opts.episodes,
-                "max_steps": max_steps, "backend": opts.backend, "toolkit_version": __version__,
+                "max_steps": max_steps, "backend": opts.backend.value, "toolkit_version": __version__,
                 "energy_model": model["name"], "netlist_file": path.name}
         logger = RunLogger(opts.log, raw, meta, overwrite=opts.force)
     result = ClosedLoopResult(energy_model=model)
@@ -168,7 +174,7 @@ def run_closed_loop(netlist_path: str | Path, opts: RunOptions = RunOptions(), p
             logger.close()  # an interruption included: the file is finished and readable
     env.close()
     s = result.summaries
-    result.report = {"netlist": str(path), "netlist_content_hash": chash, "env_id": env_id, "backend": opts.backend,
+    result.report = {"netlist": str(path), "netlist_content_hash": chash, "env_id": env_id, "backend": opts.backend.value,
                      "energy_model": model["name"], "log": str(opts.log) if opts.log else None,
                      "episodes": [e.to_dict() for e in s],
                      "mean_return": float(np.mean([e.ret for e in s])) if s else None,

@@ -35,9 +35,9 @@ from typing import NamedTuple
 import numpy as np
 
 from lisan_deploy.fixedpoint.arith import DECAY_ONE, saturate
-from lisan_deploy.fixedpoint.lif import IntegerLIF
+from lisan_deploy.fixedpoint.lif import ExactDtype, IntegerLIF
 
-FLOAT32_EXACT = 2 ** 24
+FLOAT32_EXACT = ExactDtype.FLOAT32.integer_limit
 
 
 def wavefront_supported(layers: tuple[IntegerLIF, ...]) -> bool:
@@ -76,7 +76,7 @@ class Wavefront:
                 self.bias[s] = layer.bias
                 w = layer.weights.T.astype(np.float64) * (1 << layer.weight_shift)
                 self.weights.append(np.ascontiguousarray(w, dtype=self.dtype))
-            if layer.lateral_topology != "none":  # (None when every lateral weight and R is zero)
+            if layer.lateral_topology.connects:  # (None when every lateral weight and R is zero)
                 m = layer.spike_matrix
                 self.spike_matrices.append(None if m is None else m.astype(self.dtype, copy=False))
             else:  # a diagonal spike matrix (the soft reset alone) is cheaper elementwise

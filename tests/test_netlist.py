@@ -308,18 +308,22 @@ def test_failed_serialisation_keeps_the_old_file(netlist, tmp_path, monkeypatch)
 
 
 def test_the_schema_names_what_the_code_names():
-    """Resets, deployable codings and topologies are defined once in code; the JSON Schema lists the same."""
+    """Resets, deployable codings, topologies, exact dtypes and the weight width are defined once in
+    code; the JSON Schema lists the same."""
     import json
     from importlib import resources
 
-    from lisan_deploy.config import CODINGS
-    from lisan_deploy.fixedpoint.encoder import CODINGS as DEPLOYABLE
-    from lisan_deploy.fixedpoint.lif import TOPOLOGIES
-    from lisan_deploy.fixedpoint.reset import RESETS, Reset
+    from lisan_deploy.fixedpoint.arith import MAX_WEIGHT_BITS, MIN_WEIGHT_BITS
+    from lisan_deploy.fixedpoint.encoder import Coding
+    from lisan_deploy.fixedpoint.lif import ExactDtype, LateralTopology
+    from lisan_deploy.fixedpoint.reset import Reset
 
     schema = json.loads(resources.files("lisan_deploy").joinpath("schemas/netlist.schema.json").read_text())
     text = json.dumps(schema)
-    assert f'"reset": {{"enum": {json.dumps(list(RESETS))}}}' in text
-    assert f'"coding": {{"enum": {json.dumps(list(DEPLOYABLE))}}}' in text
-    assert f'"topology": {{"enum": {json.dumps(list(TOPOLOGIES))}}}' in text
-    assert set(DEPLOYABLE) <= set(CODINGS) and RESETS == tuple(m.value for m in Reset)
+    deployable = [c.value for c in Coding if c.deploys]
+    assert f'"reset": {{"enum": {json.dumps(list(Reset.values()))}}}' in text
+    assert f'"coding": {{"enum": {json.dumps(deployable)}}}' in text
+    assert f'"topology": {{"enum": {json.dumps(list(LateralTopology.values()))}}}' in text
+    assert f'"exact_dtype": {{"enum": {json.dumps(list(ExactDtype.values()))}}}' in text
+    width = {"type": "integer", "minimum": MIN_WEIGHT_BITS, "maximum": MAX_WEIGHT_BITS}
+    assert f'"weight_bits": {json.dumps(width)}' in text and f'"bits": {json.dumps(width)}' in text

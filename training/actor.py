@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from lisan_deploy.config import ActorConfig
+from lisan_deploy.config import ActorConfig, Architecture
 
 from .decoder import PopulationDecoder
 from .encoders import PopulationEncoder
@@ -86,4 +86,4 @@ class DeepActor(nn.Module):
 def build_actor(cfg: ActorConfig) -> nn.Module:
     if cfg.obs_dim <= 0 or cfg.act_dim <= 0:
         raise ValueError("the actor configuration needs obs_dim and act_dim (from the environment)")
-    return DeepActor(cfg) if cfg.architecture == "dan" else SpikingActor(cfg)
+    return DeepActor(cfg) if cfg.architecture is Architecture.DAN else SpikingActor(cfg)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lisan_deploy.config import ActorConfig
+from lisan_deploy.config import ActorConfig, Architecture
 from lisan_deploy.errors import LisanError
 from lisan_deploy.float_spec import FloatActorSpec, FloatLayer, FloatMLPSpec
 
@@ -25,7 +25,7 @@ def spec_from_actor(actor, norm=None) -> FloatActorSpec:
     """Read a training.actor.SpikingActor's parameters (torch) into numpy. `norm`: the observation
     statistics to fold in (default the actor's own; TD3's target actor uses the live actor's)."""
     cfg: ActorConfig = actor.config
-    if cfg.architecture != "spiking":
+    if cfg.architecture is not Architecture.SPIKING:
         raise LisanError(f"preset {cfg.preset!r} is not a spiking actor: a netlist, the integer ONNX model and "
                          "NIR take spiking actors; a DAN actor exports to float ONNX (mlp_spec_from_actor)")
     np_ = _numpy
@@ -41,7 +41,7 @@ def spec_from_actor(actor, norm=None) -> FloatActorSpec:
 def mlp_spec_from_actor(actor) -> FloatMLPSpec:
     """Read a training.actor.DeepActor's (DAN's) parameters (torch) into numpy."""
     cfg: ActorConfig = actor.config
-    if cfg.architecture != "dan":
+    if cfg.architecture is not Architecture.DAN:
         raise LisanError(f"preset {cfg.preset!r} is a spiking actor, not a DAN (MLP) actor: read it with spec_from_actor")
     linears = [m for m in actor.net if hasattr(m, "weight")]
     mean, var = _obs_stats(actor)

@@ -34,10 +34,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from lisan_deploy.config import ActorConfig, FixedPointConfig
+from lisan_deploy.config import ActorConfig, Architecture, FixedPointConfig
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint import IntegerLIF
 from lisan_deploy.fixedpoint.arith import ACTION_FRAC_BITS, DECAY_ONE, STATE_MAX
+from lisan_deploy.fixedpoint.encoder import Coding
 from lisan_deploy.fixedpoint.quantize import OBS_FRAC_BITS, STIM_BITS, decoder_scales, neuron_scales, quantize_actor
 from lisan_deploy.fixedpoint.reset import Reset
 from lisan_deploy.float_spec import FloatLayer
@@ -154,7 +155,7 @@ def _integer_layer(q: IntegerLIF, float_layer: FloatLayer, layer, bits: int, cfg
         spike_matrix = m.t().float().contiguous()
     da, db = q.current_decay, q.voltage_decay
     return IntegerLayer(
-        name=q.name, weights=weights.to(getattr(torch, q.exact_dtype)), bias=_tensor(q.bias, np.float64),
+        name=q.name, weights=weights.to(getattr(torch, q.exact_dtype.value)), bias=_tensor(q.bias, np.float64),
         threshold=_tensor(q.threshold, np.float64), spike_matrix=spike_matrix, state_scale=scale * (1 << K),
         current_decay=da, voltage_decay=db, hard_reset=q.reset.zeroes_voltage, input_shift=q.input_shift,
         weight_shift=K, lateral=lateral, reset_decrement=decrement,
@@ -172,13 +173,13 @@ def quantize_observation(ia: IntegerActor, obs: torch.Tensor) -> torch.Tensor:
     return torch.round(t.clamp_(-lim, lim)).double()
 
 
-def encoder_integers(ia: IntegerActor, q: torch.Tensor, coding: str, T: int) -> tuple[torch.Tensor, torch.Tensor]:
+def encoder_integers(ia: IntegerActor, q: torch.Tensor, coding: Coding, T: int) -> tuple[torch.Tensor, torch.Tensor]:
     """q -> (stimulation A (B, M) int64, encoder output (T, B, M) float32: spikes, or A for `pop`)."""
     d = (q[:, :, None] - ia.centers[None]).abs_()
     j = torch.floor((d * ia.inv_width + (1 << (ia.index_shift - 1))) / (1 << ia.index_shift))
     j = j.clamp_(max=ia.gauss_table.numel() - 1).long().reshape(q.shape[0], -1)
     a = ia.gauss_table[j]
-    if coding == "pop":
+    if coding.graded:
         return a, a.float().unsqueeze(0).expand(T, *a.shape)
     theta = ia.enc_threshold
     t = torch.arange(1, T + 1, dtype=torch.int64).view(-1, 1, 1)
@@ -302,14 +303,14 @@ def bit_true_forward(actor, obs: torch.Tensor, fp: FixedPointConfig, norm=None, 
     if grad:  # the float encoder at the quantized observation carries the gradient to mu and sigma
         z = (q / (1 << OBS_FRAC_BITS)).float()
         a_float = actor.encoder.stimulation(z)
-        if cfg.coding == "pop":
+        if cfg.coding.graded:
             x = straight_through(a_float, a_int.float() / (1 << STIM_BITS)).unsqueeze(0).expand(T, *a_float.shape)
         else:
             as_neuron = NeuronParams(0.0, 1.0, actor.encoder.threshold, float("inf"), Reset.SOFT)
             x = straight_through(SpikingRecurrence.apply(a_float.unsqueeze(0).expand(T, *a_float.shape), None,
                                                          as_neuron), enc)
     else:
-        x = enc / (1 << STIM_BITS) if cfg.coding == "pop" else enc
+        x = enc / (1 << STIM_BITS) if cfg.coding.graded else enc
     spikes, volts, currents = [], [], []
     for layer in ia.layers:
         if trace:  # the same integers, with the states kept
@@ -347,7 +348,7 @@ class BitTrueActor(nn.Module):
 
     def __init__(self, actor, fp: FixedPointConfig):
         super().__init__()
-        if actor.config.architecture != "spiking":
+        if actor.config.architecture is not Architecture.SPIKING:
             raise LisanError(f"--fixed-point needs a spiking actor; preset {actor.config.preset!r} is not one")
         self.actor, self.fixed_point = actor, fp
         self.config = actor.config

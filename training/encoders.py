@@ -34,6 +34,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from lisan_deploy.fixedpoint.encoder import Coding
 from lisan_deploy.fixedpoint.reset import Reset
 
 from .neurons import NeuronParams, SpikingRecurrence
@@ -41,7 +42,7 @@ from .surrogate import BernoulliST, ThresholdST
 
 
 class PopulationEncoder(nn.Module):
-    def __init__(self, obs_dim: int, pop: int, coding: str, timesteps: int, threshold: float = 0.999,
+    def __init__(self, obs_dim: int, pop: int, coding: Coding | str, timesteps: int, threshold: float = 0.999,
                  mean_range: tuple[float, float] = (-3.0, 3.0), std_init: float = 0.15 ** 0.5):
         super().__init__()
         lo, hi = mean_range
@@ -49,7 +50,7 @@ class PopulationEncoder(nn.Module):
         # Shapes (1, obs_dim, pop) as in PopSAN's code, so that its checkpoints map key for key.
         self.mean = nn.Parameter(means.repeat(obs_dim, 1).unsqueeze(0).clone())
         self.std = nn.Parameter(torch.full((1, obs_dim, pop), float(std_init)))
-        self.obs_dim, self.pop, self.coding = obs_dim, pop, coding
+        self.obs_dim, self.pop, self.coding = obs_dim, pop, Coding.parse(coding, "coding")
         self.timesteps, self.threshold = timesteps, threshold
         self.poisson_share = 0.0  # a training schedule's, not a parameter: see the module docstring
 
@@ -64,11 +65,11 @@ class PopulationEncoder(nn.Module):
     def code(self, a: torch.Tensor) -> torch.Tensor:
         """Stimulation A (batch, N) -> the coding's output (T, batch, N)."""
         T = self.timesteps
-        if self.coding == "pop":
+        if self.coding is Coding.POP:
             return a.unsqueeze(0).expand(T, *a.shape)
-        if self.coding == "pop-poisson":
+        if self.coding is Coding.POP_POISSON:
             return torch.stack([BernoulliST.apply(a) for _ in range(T)])
-        if self.coding == "pop-det":
+        if self.coding is Coding.POP_DET:
             as_neuron = NeuronParams(current_decay=0.0, voltage_decay=1.0, threshold=self.threshold,
                                      window=float("inf"), reset=Reset.SOFT)
             det = SpikingRecurrence.apply(a.unsqueeze(0).expand(T, *a.shape), None, as_neuron)
@@ -77,7 +78,7 @@ class PopulationEncoder(nn.Module):
             poisson = torch.rand(a.shape[0], 1, device=a.device) < self.poisson_share
             return torch.where(poisson, torch.stack([BernoulliST.apply(a) for _ in range(T)]), det)
         u = torch.zeros_like(a)
-        if self.coding == "pop-uniform":
+        if self.coding is Coding.POP_UNIFORM:
             u = torch.rand_like(a) * self.threshold
         spikes = []
         for _ in range(T):

@@ -20,6 +20,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from lisan_deploy.config import Architecture
+
 from .actor import build_actor
 from .critic import TwinCritic
 from .neurons import SpikingRecurrence
@@ -114,7 +116,7 @@ class EnsembleActor(nn.Module):
     def policy(self, obs: torch.Tensor) -> torch.Tensor:
         if self.members == 1:  # the single-seed module itself, on views of member 0's tensors
             return self._single()(obs[0]).unsqueeze(0)
-        return self._spiking(obs) if self.config.architecture == "spiking" else self._deep(obs)
+        return self._spiking(obs) if self.config.architecture is Architecture.SPIKING else self._deep(obs)
 
     def _deep(self, x: torch.Tensor) -> torch.Tensor:
         n = len(self.template.net) // 2 + 1

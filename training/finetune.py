@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from lisan_deploy.config import ActorConfig, FixedPointConfig
+from lisan_deploy.config import ActorConfig, Architecture, FixedPointConfig
 from lisan_deploy.errors import LisanError
 
 
@@ -78,7 +78,7 @@ def load_source(path: str | Path) -> Source:
 
 
 def check_fine_tunable(actor: torch.nn.Module, path) -> None:
-    if actor.config.architecture != "spiking":
+    if actor.config.architecture is not Architecture.SPIKING:
         raise LisanError(f"{path}: --fixed-point needs a spiking actor; a {actor.config.preset} actor has no "
                          "integer form")
 

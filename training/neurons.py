@@ -38,6 +38,7 @@ import torch
 from torch import nn
 
 from lisan_deploy.config import Surrogate
+from lisan_deploy.fixedpoint.lif import LateralTopology
 from lisan_deploy.fixedpoint.lif import lateral_mask as fixedpoint_lateral_mask
 from lisan_deploy.fixedpoint.reset import Reset
 
@@ -55,11 +56,11 @@ class NeuronParams:
     surrogate: Surrogate = Surrogate.RECTANGLE  # the backward's dO/dV (lisan_deploy/config.py)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "reset", Reset.parse(self.reset))
-        object.__setattr__(self, "surrogate", Surrogate(self.surrogate))
+        object.__setattr__(self, "reset", Reset.parse(self.reset, "reset"))
+        object.__setattr__(self, "surrogate", Surrogate.parse(self.surrogate, "surrogate"))
 
 
-def lateral_mask(n: int, topology: str, k: int = 8) -> torch.Tensor:
+def lateral_mask(n: int, topology: LateralTopology | str, k: int = 8) -> torch.Tensor:
     """Which lateral synapses exist, as a float tensor: mask[i, j] = 1 if neuron j feeds neuron i.
     One definition, lisan_deploy.fixedpoint.lif.lateral_mask (the netlist's): `full` every other neuron,
     `band` the k nearest on a ring, k/2 on each side."""
@@ -242,13 +243,14 @@ class SpikingLayer(nn.Module):
     """N spiking neurons fed by M inputs (see the module docstring for the equations)."""
 
     def __init__(self, in_features: int, out_features: int, params: NeuronParams,
-                 lateral: str = "none", lateral_k: int = 8, lateral_init_std: float = 0.05):
+                 lateral: LateralTopology | str = LateralTopology.NONE, lateral_k: int = 8,
+                 lateral_init_std: float = 0.05):
         super().__init__()
         self.ff = nn.Linear(in_features, out_features)
         self.params = params
-        self.topology = lateral
-        if lateral != "none":
-            mask = lateral_mask(out_features, lateral, lateral_k)
+        self.topology = LateralTopology.parse(lateral, "lateral topology")
+        if self.topology.connects:
+            mask = lateral_mask(out_features, self.topology, lateral_k)
             self.register_buffer("lateral_mask", mask)
             self.lateral_weight = nn.Parameter(torch.randn(out_features, out_features) * lateral_init_std * mask)
         else:

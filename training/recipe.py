@@ -14,12 +14,14 @@ run.json records the resolved values (and the recipe's name), so a resumed run n
 
 from __future__ import annotations
 
-import enum
+from lisan_deploy.choice import Choice
+from lisan_deploy.config import Architecture
+from lisan_deploy.fixedpoint.encoder import Coding
 
 POPSAN_POISSON_ENVS = ("Hopper", "Walker2d")  # USE_POISSON in PopSAN's script (its -v3; our -v5)
 
 
-class Recipe(str, enum.Enum):
+class Recipe(Choice):
     PAPER = "paper"
     POPSAN = "popsan"
 
@@ -30,11 +32,11 @@ class Recipe(str, enum.Enum):
                     "actor_lr": 1e-4, "critic_lr": 1e-3}
         return {}
 
-    def coding(self, env_id: str, architecture: str) -> str | None:
+    def coding(self, env_id: str, architecture: Architecture) -> Coding | None:
         """The input coding this recipe uses on `env_id` (None: the preset's own)."""
-        if self is not Recipe.POPSAN or architecture != "spiking":
+        if self is not Recipe.POPSAN or architecture is not Architecture.SPIKING:
             return None
-        return "pop-poisson" if env_id.split("-")[0] in POPSAN_POISSON_ENVS else "pop-det"
+        return Coding.POP_POISSON if env_id.split("-")[0] in POPSAN_POISSON_ENVS else Coding.POP_DET
 
 
-RECIPES = tuple(r.value for r in Recipe)
+RECIPES = Recipe.values()

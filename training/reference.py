@@ -11,6 +11,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from lisan_deploy.fixedpoint.encoder import Coding
+
 from .actor import SpikingActor
 from .surrogate import SpikeFunction, ThresholdST
 
@@ -27,14 +29,14 @@ def reference_policy(actor: SpikingActor, obs_normed: torch.Tensor, record: bool
     counts = 0
     trace = [[] for _ in actor.layers]
     for t in range(cfg.timesteps):
-        if cfg.coding == "pop":
+        if cfg.coding is Coding.POP:
             x = stim
-        elif cfg.coding == "pop-det":  # PopSAN's deterministic encoder, one step at a time
+        elif cfg.coding is Coding.POP_DET:  # PopSAN's deterministic encoder, one step at a time
             enc_u = enc_u + stim
             x = ThresholdST.apply(enc_u, theta)
             enc_u = enc_u - x * theta
         else:
-            raise ValueError(f"the reference implements the pop and pop-det codings, not {cfg.coding!r}")
+            raise ValueError(f"the reference implements the pop and pop-det codings, not {cfg.coding.value!r}")
         for i, layer in enumerate(actor.layers):
             c, v, s = states[i]
             c = c * a + F.linear(x, layer.ff.weight, layer.ff.bias)

@@ -10,6 +10,7 @@ import sys
 from typing import Callable, Sequence
 
 from ..errors import LisanError
+from ..fixedpoint.arith import weight_bits_problem
 from ..seeds import SEED_LIMIT, parse_seeds  # noqa: F401  (re-exported for the commands)
 
 
@@ -138,14 +139,18 @@ def quiet_mujoco_log() -> None:
         sys.meta_path.insert(0, _AfterMujocoImport())
 
 
+def _integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
 def count(minimum: int = 1, maximum: int | None = None) -> Callable[[str], int]:
     """An argparse type: an integer >= minimum (and <= maximum, if given)."""
 
     def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        value = _integer(text)
         if maximum is not None and not minimum <= value <= maximum:
             raise argparse.ArgumentTypeError(f"must lie in {minimum}..{maximum}, got {value}")
         if value < minimum:
@@ -156,12 +161,18 @@ def count(minimum: int = 1, maximum: int | None = None) -> Callable[[str], int]:
     return parse
 
 
+def weight_bits(text: str) -> int:
+    """An argparse type: a weight width the fixed-point model supports (lisan_deploy.fixedpoint.arith)."""
+    value = _integer(text)
+    problem = weight_bits_problem(value)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return value
+
+
 def seed(text: str) -> int:
     """An argparse type: a seed, an integer in [0, 2^63)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    value = _integer(text)
     if not 0 <= value < SEED_LIMIT:
         raise argparse.ArgumentTypeError(f"a seed must lie in [0, 2^63), got {value}")
     return value

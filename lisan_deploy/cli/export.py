@@ -6,8 +6,9 @@ import argparse
 import sys
 from typing import Sequence
 
-from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
+from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed, weight_bits
 from lisan_deploy.errors import LisanError
+from lisan_deploy.fixedpoint.arith import MAX_WEIGHT_BITS, MIN_WEIGHT_BITS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,9 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_version(p)
     p.add_argument("checkpoint", help="actor checkpoint written by lisan-train or lisan-import (.pt)")
     p.add_argument("--int8", action="store_true", help="export the fixed-point model with 8-bit weights")
-    p.add_argument("--bits", type=count(2, 8), default=None,
-                   help="export the fixed-point model with N-bit weights (2..8); a checkpoint of lisan-train "
-                        "--fixed-point exports at its own width without it")
+    p.add_argument("--bits", type=weight_bits, default=None,
+                   help=f"export the fixed-point model with N-bit weights ({MIN_WEIGHT_BITS}..{MAX_WEIGHT_BITS}); "
+                        "a checkpoint of lisan-train --fixed-point exports at its own width without it")
     p.add_argument("--out", "--out-dir", dest="out", default=None,
                    help="folder for the outputs (default: beside the checkpoint; alias: --out-dir)")
     p.add_argument("--name", default=None, help="base name of the outputs (default: the checkpoint's stem)")

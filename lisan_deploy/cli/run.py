@@ -9,10 +9,9 @@ from pathlib import Path
 from typing import Sequence
 
 from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
+from lisan_deploy.config import Backend
 from lisan_deploy.energy import ENERGY_MODELS
 from lisan_deploy.errors import LisanError
-
-from lisan_deploy.runtime.backends import BACKENDS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=count(1), default=None,
                    help="step cap per episode (default: the environment's own limit, Hopper-v5's 1000, or 1000 where "
                         "it has none; a value above that limit is capped at it, with a note)")
-    p.add_argument("--backend", choices=list(BACKENDS), default="numpy",
+    p.add_argument("--backend", choices=Backend.values(), default=Backend.NUMPY.value,
                    help="numpy: runtime engine; onnx: the integer ONNX model through onnxruntime; c: C99 generated "
                         "from the netlist, compiled by $CC (refused if it names no compiler) or else cc, gcc or clang, "
                         "cached by content hash (a cached build for this CPU runs where no compiler is installed), "

@@ -3,10 +3,14 @@
 One module per family of primitives, each a dataclass whose docstring states the integer equations
 that its `run` method executes in numpy:
 
-    arith        integer helpers every stage uses (truncating division, saturation) and bit widths
+    arith        integer helpers every stage uses (truncating division, saturation) and bit widths,
+                 the weight width's range 2..8 and its one check
     observation  ObservationQuantizer: float observation -> integer, normalisation folded in
-    encoder      GaussianEncoder: integer receptive fields (a table) and integer integrate-and-fire
-    lif          IntegerLIF: a layer of integer current-based LIF neurons, hard/soft reset, lateral
+    encoder      GaussianEncoder: integer receptive fields (a table) and integer integrate-and-fire;
+                 Coding, the encoder's codings
+    reset        Reset, the reset modes, and the questions every implementation asks them
+    lif          IntegerLIF: a layer of integer current-based LIF neurons, hard/soft reset, lateral;
+                 LateralTopology and ExactDtype (the type its matrix product is exact in)
     decoder      IntegerDecoder: spike counts -> integer pre-activation -> tanh table -> action
     bounds       the static bound analysis: which integer can reach what magnitude
     quantize     the quantizer: a float actor (lisan_deploy/float_spec.py) to these dataclasses

@@ -6,11 +6,17 @@
 - Neuron current and voltage are int32 tensors saturated to STATE_BITS = 20 signed bits
   (|x| <= 2^19 - 1), so that x * D never leaves int32: (2^19 - 1) * 4096 < 2^31.
 - Actions leave the decoder as ACTION_FRAC_BITS = 14 fraction-bit integers (1.0 = 16384).
+- Weights are signed mantissas of MIN_WEIGHT_BITS..MAX_WEIGHT_BITS = 2..8 bits (int8 holds them all):
+  `weight_bits_problem` is the one check of a width, in one wording, for every place that takes one.
 """
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
+
+from ..errors import LisanError
 
 DECAY_BITS = 12
 DECAY_ONE = 1 << DECAY_BITS
@@ -18,6 +24,23 @@ STATE_BITS = 20
 STATE_MAX = (1 << (STATE_BITS - 1)) - 1
 ACTION_FRAC_BITS = 14
 INT32_MAX = (1 << 31) - 1
+MIN_WEIGHT_BITS, MAX_WEIGHT_BITS = 2, 8
+
+
+def weight_bits_problem(bits: object) -> str | None:
+    """What is wrong with `bits` as a weight width, `must lie in 2..8, got 9`, or None for a supported
+    width. Library errors prefix the field (`weight bits ...`); argparse prefixes the flag's name."""
+    if isinstance(bits, numbers.Integral) and not isinstance(bits, bool) and MIN_WEIGHT_BITS <= bits <= MAX_WEIGHT_BITS:
+        return None
+    return f"must lie in {MIN_WEIGHT_BITS}..{MAX_WEIGHT_BITS}, got {bits}"
+
+
+def check_weight_bits(bits: object) -> int:
+    """`bits` as an int if it is a supported weight width; LisanError `weight bits must lie in 2..8, got 9`."""
+    problem = weight_bits_problem(bits)
+    if problem is not None:
+        raise LisanError(f"weight bits {problem}")
+    return int(bits)
 
 
 def div_trunc(x: np.ndarray, d: int) -> np.ndarray:

@@ -11,8 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .arith import DECAY_ONE, INT32_MAX, STATE_MAX
-
-FLOAT_EXACT = {"float32": 2 ** 24, "float64": 2 ** 53}
+from .lif import ExactDtype
 
 
 def _geometric(ratio: float, terms: int | None) -> float:
@@ -37,11 +36,12 @@ def layer_bounds(layer, x_max: int, timesteps: int | None) -> dict:
     v_bound = (min(c_bound, STATE_MAX) + lat + decrement) * _geometric(layer.voltage_decay / DECAY_ONE, timesteps)
     decay_product = STATE_MAX * DECAY_ONE
     pre_saturation_sum = 3 * STATE_MAX
-    ok = (acc < FLOAT_EXACT[layer.exact_dtype] and shifted <= INT32_MAX and lat + decrement < 2 ** 24
+    ok = (acc < layer.exact_dtype.integer_limit and shifted <= INT32_MAX
+          and lat + decrement < ExactDtype.FLOAT32.integer_limit  # the spike matrix product is float32
           and decay_product <= INT32_MAX and pre_saturation_sum <= INT32_MAX and ff <= INT32_MAX - STATE_MAX)
     finite = lambda x: int(np.ceil(x)) if np.isfinite(x) else None  # noqa: E731
     return {
-        "stage": layer.name, "matmul_dtype": layer.exact_dtype, "accumulator_max": acc, "weight_shift": layer.weight_shift,
+        "stage": layer.name, "matmul_dtype": layer.exact_dtype.value, "accumulator_max": acc, "weight_shift": layer.weight_shift,
         "feedforward_max": ff, "current_max": finite(c_bound), "lateral_max": lat,
         "voltage_max": finite(v_bound), "decay_product_max": decay_product,
         "current_saturates": bool(c_bound > STATE_MAX), "voltage_saturates": bool(v_bound > STATE_MAX),
@@ -52,7 +52,7 @@ def layer_bounds(layer, x_max: int, timesteps: int | None) -> dict:
 def spiking_layer_bounds(encoder, layers) -> list[dict]:
     """`layer_bounds` of every spiking layer over the encoder's T, each for the inputs it receives:
     the stimulation (up to the table's maximum) for the first layer under `pop`, else spikes."""
-    x_max = int(encoder.table.max()) if encoder.coding == "pop" else 1
+    x_max = int(encoder.table.max()) if encoder.coding.graded else 1
     out = []
     for layer in layers:
         out.append(layer_bounds(layer, x_max, encoder.timesteps))

@@ -30,7 +30,36 @@ from functools import cached_property
 
 import numpy as np
 
-CODINGS = ("pop-det", "pop")
+from ..choice import Choice
+
+
+class Coding(Choice):
+    """How the encoder turns the stimulation A of its receptive fields into its output over T timesteps
+    (the module docstring states the two that deploy in integers; training/encoders.py all four in torch):
+
+    - `pop-det`:     deterministic integrate-and-fire spikes (PopSAN's encoder)
+    - `pop`:         A itself at every timestep (graded, no spikes)
+    - `pop-poisson`: Bernoulli(A) spikes, drawn at every timestep
+    - `pop-uniform`: `pop-det` from a uniformly random initial phase
+
+    The stochastic two train only: they need a random number generator on chip, which the netlist does
+    not specify.
+    """
+
+    POP_DET = "pop-det"
+    POP = "pop"
+    POP_POISSON = "pop-poisson"
+    POP_UNIFORM = "pop-uniform"
+
+    @property
+    def graded(self) -> bool:
+        """The output is the stimulation itself: the first spiking layer divides its input sum by 2^E."""
+        return self is Coding.POP
+
+    @property
+    def deploys(self) -> bool:
+        """The netlist, the integer ONNX model and the C code implement it (no random numbers)."""
+        return self in (Coding.POP_DET, Coding.POP)
 
 
 @dataclass(frozen=True)
@@ -42,21 +71,23 @@ class GaussianEncoder:
     table_frac_bits: int       # G
     stim_bits: int             # E
     threshold: int             # THETA
-    coding: str                # "pop-det" or "pop"
+    coding: Coding             # pop-det or pop (`Coding.deploys`)
     timesteps: int             # T
 
     def __post_init__(self) -> None:
         if self.centers.shape != self.inv_width.shape or self.centers.ndim != 2:
             raise ValueError("encoder centers and inv_width must both be (obs_dim, pop)")
-        if self.coding not in CODINGS:
-            raise ValueError(f"encoder coding must be one of {CODINGS}")
+        object.__setattr__(self, "coding", Coding.coerce(self.coding))
+        if not (isinstance(self.coding, Coding) and self.coding.deploys):
+            deployable = [c.value for c in Coding if c.deploys]
+            raise ValueError(f"encoder coding must be one of {', '.join(deployable)}, not {self.coding!r}")
         if self.table.ndim != 1 or self.table.size < 2 or self.table[-1] != 0:
             raise ValueError("encoder table must be a vector whose last entry is 0")
         if np.any(self.inv_width < 0) or self.index_shift < 1 or self.timesteps < 1 or self.threshold < 1:
             raise ValueError("encoder widths, shift, threshold and timesteps must be positive")
         if np.any(self.table < 0) or np.any(self.table > (1 << self.stim_bits)):
             raise ValueError("encoder table entries must lie in [0, 2^stim_bits]")
-        if self.coding == "pop-det" and self.timesteps * (int(self.table.max()) - self.threshold) >= self.threshold:
+        if self.coding is Coding.POP_DET and self.timesteps * (int(self.table.max()) - self.threshold) >= self.threshold:
             raise ValueError("encoder threshold too low for its table: a neuron could fire twice in one step")
 
     @property
@@ -88,7 +119,7 @@ class GaussianEncoder:
 
     def run(self, q: np.ndarray) -> np.ndarray:
         """(B, obs_dim) int32 -> encoder output e, (T, B, obs_dim * pop) int32 (spikes 0/1, or A for `pop`)."""
-        if self.coding == "pop":
+        if self.coding.graded:
             a = self.stimulation(q)
             return np.broadcast_to(a, (self.timesteps, *a.shape))
         return self._train_table[:, self.table_index(q)]

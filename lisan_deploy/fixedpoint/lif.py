@@ -32,22 +32,51 @@ from functools import cached_property
 
 import numpy as np
 
+from ..choice import Choice
 from .arith import DECAY_ONE, STATE_MAX, div_trunc_pow2, saturate
-
-from .reset import RESETS, Reset
-
-TOPOLOGIES = ("none", "full", "band")
+from .reset import Reset
 
 
-def lateral_mask(n: int, topology: str, k: int = 0) -> np.ndarray:
+class LateralTopology(Choice):
+    """Which lateral synapses W_N a layer has (`lateral_mask`): none, every other neuron of the layer, or
+    the k nearest on a ring."""
+
+    NONE = "none"
+    FULL = "full"
+    BAND = "band"
+
+    @property
+    def connects(self) -> bool:
+        """The layer has lateral synapses (and an N x N lateral weight matrix)."""
+        return self is not LateralTopology.NONE
+
+
+class ExactDtype(Choice):
+    """The floating-point type of a layer's feedforward matrix product W x(t): exact while every partial
+    sum is an integer below `integer_limit` (the bound analysis picks the narrower type it can prove)."""
+
+    FLOAT32 = "float32"
+    FLOAT64 = "float64"
+
+    @property
+    def integer_limit(self) -> int:
+        """Every integer of smaller magnitude is representable: 2^(mantissa bits + 1)."""
+        return 2 ** 24 if self is ExactDtype.FLOAT32 else 2 ** 53
+
+    @classmethod
+    def narrowest(cls, sum_bound: int) -> "ExactDtype":
+        """The narrower type whose products are exact for partial sums up to `sum_bound` (exclusive)."""
+        return cls.FLOAT32 if sum_bound < cls.FLOAT32.integer_limit else cls.FLOAT64
+
+
+def lateral_mask(n: int, topology: LateralTopology | str, k: int = 0) -> np.ndarray:
     """mask[i, j] = True where neuron j feeds neuron i: `full` all others, `band` the k nearest on a ring
     (k/2 on each side), `none` no synapse; any other name is refused."""
-    if topology not in TOPOLOGIES:
-        raise ValueError(f"unknown lateral topology {topology!r}: one of {', '.join(TOPOLOGIES)}")
+    topology = LateralTopology.parse(topology, "lateral topology")
     idx = np.arange(n)
-    if topology == "full":
+    if topology is LateralTopology.FULL:
         return idx[:, None] != idx[None, :]
-    if topology == "band":
+    if topology is LateralTopology.BAND:
         d = (idx[:, None] - idx[None, :]) % n
         ring = np.minimum(d, n - d)
         return (ring >= 1) & (ring <= k // 2)
@@ -67,15 +96,15 @@ class IntegerLIF:
     input_shift: int = 0           # s
     weight_shift: int = 0          # K
     reset_decrement: np.ndarray | None = None  # int32 (N,): R, soft reset only
-    lateral_topology: str = "none"
+    lateral_topology: LateralTopology = LateralTopology.NONE
     lateral_k: int = 0
     lateral_weights: np.ndarray | None = None  # int8 (N, N)
-    exact_dtype: str = "float32"   # matrix-product dtype proven exact by the bound analysis
+    exact_dtype: ExactDtype = ExactDtype.FLOAT32  # matrix-product dtype proven exact by the bound analysis
     meta: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
-        if self.reset in RESETS:
-            object.__setattr__(self, "reset", Reset(self.reset))
+        for name, kind in (("reset", Reset), ("lateral_topology", LateralTopology), ("exact_dtype", ExactDtype)):
+            object.__setattr__(self, name, kind.coerce(getattr(self, name)))
         n, m = self.weights.shape
         checks = [
             (self.weights.dtype == np.int8, "weights must be int8"),
@@ -84,16 +113,17 @@ class IntegerLIF:
             (np.all(self.threshold > 0), "thresholds must be positive"),
             (0 <= self.current_decay <= DECAY_ONE and 0 <= self.voltage_decay <= DECAY_ONE,
              "decays must lie in [0, 4096]"),
-            (self.reset in RESETS, f"reset must be one of {RESETS}"),
-            (self.lateral_topology in TOPOLOGIES, f"lateral topology must be one of {TOPOLOGIES}"),
+            (isinstance(self.reset, Reset), Reset.refusal(self.reset, "reset")),
+            (isinstance(self.lateral_topology, LateralTopology),
+             LateralTopology.refusal(self.lateral_topology, "lateral topology")),
             (np.all(np.abs(self.bias) <= STATE_MAX) and np.all(self.threshold <= STATE_MAX),
              "bias and threshold must fit the state width"),
-            (self.exact_dtype in ("float32", "float64"), "exact_dtype must be float32 or float64"),
+            (isinstance(self.exact_dtype, ExactDtype), ExactDtype.refusal(self.exact_dtype, "exact_dtype")),
             (not getattr(self.reset, "subtracts_threshold", False) or (self.reset_decrement is not None and self.reset_decrement.shape == (n,)
                                       and np.all(self.reset_decrement >= 0)),
              "a soft-reset layer needs a non-negative reset_decrement per neuron"),
         ]
-        if self.lateral_topology != "none":
+        if getattr(self.lateral_topology, "connects", False):
             w = self.lateral_weights
             checks.append((w is not None and w.shape == (n, n) and w.dtype == np.int8,
                            "lateral weights must be int8 (N, N)"))
@@ -115,9 +145,9 @@ class IntegerLIF:
     @property
     def lateral_fan_out(self) -> int:
         """Lateral synapses leaving each neuron (the topology's, whatever the weights' values)."""
-        if self.lateral_topology == "full":
+        if self.lateral_topology is LateralTopology.FULL:
             return self.size - 1
-        return self.lateral_k if self.lateral_topology == "band" else 0
+        return self.lateral_k if self.lateral_topology is LateralTopology.BAND else 0
 
     @cached_property
     def _saturation_cache(self) -> dict:
@@ -135,14 +165,14 @@ class IntegerLIF:
 
     @cached_property
     def _weights_t(self) -> np.ndarray:
-        return np.ascontiguousarray(self.weights.T, dtype=self.exact_dtype)
+        return np.ascontiguousarray(self.weights.T, dtype=self.exact_dtype.value)
 
     @cached_property
     def spike_matrix(self) -> np.ndarray | None:
         """(W_N 2^K - diag(R))^T: what the previous spikes add to v (lateral and soft reset)."""
         n = self.size
         m = np.zeros((n, n), np.float32)
-        if self.lateral_topology != "none":
+        if self.lateral_topology.connects:
             m += self.lateral_weights.astype(np.float32) * (1 << self.weight_shift)
         if self.reset.subtracts_threshold:
             m[np.arange(n), np.arange(n)] -= self.reset_decrement
@@ -153,7 +183,7 @@ class IntegerLIF:
         T, B, M = x.shape
         if T > 1 and x.strides[0] == 0:  # graded input, identical at every timestep
             return np.broadcast_to(self.feedforward(x[:1]), (T, B, self.size))
-        acc = (x.reshape(T * B, M).astype(self.exact_dtype, copy=False) @ self._weights_t).astype(np.int32)
+        acc = (x.reshape(T * B, M).astype(self.exact_dtype.value, copy=False) @ self._weights_t).astype(np.int32)
         if self.weight_shift:
             acc <<= self.weight_shift
         if self.input_shift:

@@ -18,12 +18,11 @@ from lisan_deploy.config import OBS_NORM_EPS, ActorConfig
 from lisan_deploy.errors import LisanError
 from lisan_deploy.float_spec import FloatActorSpec, FloatLayer
 
-from .arith import ACTION_FRAC_BITS, INT32_MAX, STATE_MAX, quantize_decay, symmetric_limit
+from .arith import ACTION_FRAC_BITS, INT32_MAX, STATE_MAX, check_weight_bits, quantize_decay, symmetric_limit
 from .bounds import layer_bounds
 from .decoder import IntegerDecoder
-from .encoder import CODINGS as DEPLOYABLE_CODINGS
-from .encoder import GaussianEncoder
-from .lif import IntegerLIF, lateral_mask
+from .encoder import Coding, GaussianEncoder
+from .lif import ExactDtype, IntegerLIF, LateralTopology, lateral_mask
 from .observation import ObservationQuantizer
 
 OBS_FRAC_BITS = 10         # F: the normalised observation in steps of 2^-10
@@ -55,7 +54,7 @@ def gaussian_table(frac_bits: int = GAUSS_TABLE_FRAC_BITS, stim_bits: int = STIM
     return table[: first_zero + 1]
 
 
-def quantize_encoder(mu: np.ndarray, sigma: np.ndarray, coding: str, timesteps: int, threshold: float,
+def quantize_encoder(mu: np.ndarray, sigma: np.ndarray, coding: Coding | str, timesteps: int, threshold: float,
                      obs_frac_bits: int, q_max: int) -> GaussianEncoder:
     """The Gaussian receptive fields as integers on the quantized observation's grid.
 
@@ -64,9 +63,11 @@ def quantize_encoder(mu: np.ndarray, sigma: np.ndarray, coding: str, timesteps: 
     product stays in int32 for every q up to q_max; the spike threshold is round(threshold 2^E).
     Refused: a coding that needs a random number generator on chip, a zero width, fields that cannot
     be indexed in int32."""
-    if coding not in DEPLOYABLE_CODINGS:
-        raise LisanError(f"coding {coding!r} cannot be exported: it needs a random number generator on chip, "
-                         f"which this netlist version does not specify ({' and '.join(DEPLOYABLE_CODINGS)} deploy)")
+    coding = Coding.coerce(coding)
+    if not (isinstance(coding, Coding) and coding.deploys):
+        deployable = " and ".join(c.value for c in Coding if c.deploys)
+        raise LisanError(f"coding {str(coding)!r} cannot be exported: it needs a random number generator on chip, "
+                         f"which this netlist version does not specify ({deployable} deploy)")
     centers = np.rint(np.asarray(mu) * (1 << obs_frac_bits)).astype(np.int64)
     width = np.abs(np.asarray(sigma, np.float64))
     if np.any(width < 1e-6):
@@ -127,9 +128,9 @@ def quantize_layer(name: str, layer: FloatLayer, cfg: ActorConfig, bits: int, in
         threshold=threshold.astype(np.int32), current_decay=quantize_decay(cfg.current_decay),
         voltage_decay=quantize_decay(cfg.voltage_decay), reset=cfg.reset, scale=state_scale.astype(np.float32),
         input_shift=input_shift, weight_shift=weight_shift, reset_decrement=decrement,
-        lateral_topology=cfg.lateral if lat is not None else "none",
-        lateral_k=cfg.lateral_k if cfg.lateral == "band" else 0, lateral_weights=lat,
-        exact_dtype="float32" if _max_row_sum(weights, 1 << input_shift) < 2 ** 24 else "float64",
+        lateral_topology=cfg.lateral if lat is not None else LateralTopology.NONE,
+        lateral_k=cfg.lateral_k if cfg.lateral is LateralTopology.BAND else 0, lateral_weights=lat,
+        exact_dtype=ExactDtype.narrowest(_max_row_sum(weights, 1 << input_shift)),
     )
 
 
@@ -183,8 +184,7 @@ def quantize_actor(spec: FloatActorSpec, bits: int, weight_shifts: tuple[int, ..
 
     `weight_shifts` fixes each spiking layer's exponent K (a fixed-point checkpoint records the K it
     was trained with); None picks each by the bound analysis (`quantize_layer`)."""
-    if not 2 <= bits <= 8:
-        raise LisanError(f"--bits must lie in 2..8, not {bits}")
+    check_weight_bits(bits)
     if weight_shifts is not None and len(weight_shifts) != len(spec.layers):
         raise LisanError(f"{len(weight_shifts)} weight exponents given for {len(spec.layers)} spiking layers")
     cfg = spec.config
@@ -193,7 +193,7 @@ def quantize_actor(spec: FloatActorSpec, bits: int, weight_shifts: tuple[int, ..
                            obs.frac_bits, obs.q_max)
     names = [f"hidden{i + 1}" for i in range(len(cfg.hidden))] + ["output"]
     layers = tuple(
-        quantize_layer(name, layer, cfg, bits, input_shift=STIM_BITS if (i == 0 and cfg.coding == "pop") else 0,
+        quantize_layer(name, layer, cfg, bits, input_shift=STIM_BITS if (i == 0 and cfg.coding.graded) else 0,
                        weight_shift=None if weight_shifts is None else weight_shifts[i])
         for i, (name, layer) in enumerate(zip(names, spec.layers))
     )

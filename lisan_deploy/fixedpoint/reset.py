@@ -10,16 +10,17 @@ lateral term are added (v(t) = r(t) + c(t) + W_N o(t-1)):
 Every implementation (torch training layers and their native kernel, the bit-true forward, the numpy
 engine and its wavefront, the integer and float ONNX graphs, the bound analysis, the quantizer, the
 netlist) asks the mode one of the two questions below, so that a new mode is one new member here and
-an answer to each question, not a string compared across files. A `Reset` is a `str` (its value is
-the name in configurations, checkpoints and netlists), so it serialises as plain text.
+an answer to each question, not a string compared across files. A `Reset` is a `Choice`
+(lisan_deploy/choice.py): a `str` whose value is the name in configurations, checkpoints and
+netlists, so it serialises as plain text.
 """
 
 from __future__ import annotations
 
-import enum
+from ..choice import Choice
 
 
-class Reset(str, enum.Enum):
+class Reset(Choice):
     HARD = "hard"
     SOFT = "soft"
 
@@ -32,14 +33,3 @@ class Reset(str, enum.Enum):
     def subtracts_threshold(self) -> bool:
         """A spike subtracts the (decayed) threshold from the next voltage: the neuron needs R."""
         return self is Reset.SOFT
-
-    @classmethod
-    def parse(cls, value) -> "Reset":
-        """A mode from its name (or itself); ValueError naming the modes otherwise."""
-        try:
-            return cls(value)
-        except ValueError:
-            raise ValueError(f"reset must be one of {', '.join(m.value for m in cls)}, not {value!r}") from None
-
-
-RESETS = tuple(m.value for m in Reset)
