@@ -80,7 +80,7 @@ def last_step(run_dir: Path) -> int:
 
 def train_seed(run_dir: str, seed: int, flags: list[str], steps: int, observe_every: int = 500) -> int:
     """Train (or resume) one seed's run folder to `steps`, recording diagnostics. Runs in a worker."""
-    from lisan_deploy.cli.train import build_parser, prepare
+    from lisan_deploy.cli.train import build_parser, given_options, prepare
 
     run_dir = Path(run_dir)
     if last_step(run_dir) >= steps:
@@ -89,7 +89,9 @@ def train_seed(run_dir: str, seed: int, flags: list[str], steps: int, observe_ev
         argv = ["--resume", str(run_dir), "--quiet"]
     else:
         argv = [*flags, "--seed", str(seed), "--steps", str(steps), "--out", str(run_dir), "--threads", "1", "--quiet"]
-    trainer = prepare(build_parser().parse_args(argv), argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    trainer = prepare(args, given_options(parser, args))
     trainer.observer = DiagnosticsLog(run_dir / DIAGNOSTICS, trainer.step)
     trainer.observe_every = observe_every
     trainer.train(progress=False)

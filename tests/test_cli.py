@@ -131,4 +131,4 @@ def test_in_process_matches_flags():
     assert set(ACTOR_FLAGS) <= fields
     args = build_parser().parse_args(["--voltage-decay", "0.75", "--hidden", "64", "32", "--lateral", "band"])
     assert (args.voltage_decay, args.hidden, args.lateral) == (0.75, [64, 32], "band")
-    assert not hasattr(build_parser().parse_args([]), "steps")  # see DEFAULT_STEPS in training/cli.py
+    assert build_parser().parse_args([]).steps is None  # not given: the library's default (training/configure.py)

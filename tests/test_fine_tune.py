@@ -164,12 +164,12 @@ def test_td3_from_a_bare_actor_warms_the_critics_first(source, tmp_path):
 def test_td3_from_a_run_directory_continues_its_critics_and_buffer(source):
     src = load_source(source["run"])
     state = src.state
-    from lisan_deploy.cli.train import build_parser, start_fine_tune
+    from lisan_deploy.cli.train import build_parser, given_options, start_fine_tune
 
-    args = build_parser().parse_args(["--fixed-point", "8", "--init", str(source["run"]), "--fine-tune", "td3",
-                                      "--steps", "200", "--out", str(source["run"].parent / "from-run")])
-    trainer = start_fine_tune(args, ["--fixed-point", "8", "--init", str(source["run"]), "--fine-tune", "td3",
-                                     "--steps", "200"], 200)
+    parser = build_parser()
+    args = parser.parse_args(["--fixed-point", "8", "--init", str(source["run"]), "--fine-tune", "td3",
+                              "--steps", "200", "--out", str(source["run"].parent / "from-run")])
+    trainer = start_fine_tune(args, given_options(parser, args))
     assert not trainer.warm_critics
     assert trainer.buffer.size == state["buffer"]["size"]
     for k, v in trainer.agent.critic.state_dict().items():
@@ -194,7 +194,7 @@ def test_bad_fine_tuning_input_is_one_line_and_writes_nothing(source, tmp_path):
     cases = {
         "dan": (["--fixed-point", "8", "--init", str(source["dan"])], "spiking actor"),
         "width": (["--fixed-point", "9", "--init", str(source["actor"])], "2..8"),
-        "width-low": (["--fixed-point", "1", "--init", str(source["actor"])], "at least 2"),
+        "width-low": (["--fixed-point", "1", "--init", str(source["actor"])], "must lie in 2..8, got 1"),
         "no-init": (["--fixed-point", "8"], "--init"),
         "already-fixed": (["--fixed-point", "8", "--init", str(fixed / "latest.pt")], "already a fixed-point"),
         "actor-flag": (["--fixed-point", "8", "--init", str(source["actor"]), "--hidden", "8", "8"], "--hidden"),

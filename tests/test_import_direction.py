@@ -34,13 +34,7 @@ ALLOWED = {
 # The command modules, the top layer: each module named here and every module below it.
 COMMAND_MODULES = frozenset({"lisan_deploy.cli"})
 
-# Edges that break the rule in modules whose owners fix them; empty this list, do not add to it.
-# (importer, imported):
-KNOWN_VIOLATIONS = frozenset({
-    # lisan-sweep's trials parse and prepare lisan-train's flags with lisan-train's own parser
-    # (build_parser, run_config, prepare), which lives in the train command module.
-    ("lisan_deploy.training.sweep", "lisan_deploy.cli.train"),
-})
+KNOWN_VIOLATIONS: frozenset[tuple[str, str]] = frozenset()  # (importer, imported) allowed against the rule: none
 
 
 def is_command(module: str) -> bool:

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from lisan_deploy.config import preset_config
-from lisan_deploy.cli.train import build_parser, run_config
+from lisan_deploy.cli.train import build_parser, request, run_config
 from lisan_deploy.training.evaluate import output_saturation
 from lisan_deploy.training.actor import build_actor
 from lisan_deploy.training.td3 import TD3Config
@@ -14,8 +14,7 @@ from lisan_deploy.training.train import LoopConfig, RunConfig, start_run
 
 
 def config(*argv):
-    argv = list(argv)
-    return run_config(build_parser().parse_args(argv), argv)
+    return run_config(request(build_parser().parse_args(list(argv)), 0))
 
 
 def test_popsan_recipe_is_its_code_schedule_with_poisson_coding_on_hopper_and_walker2d():

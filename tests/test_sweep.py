@@ -31,9 +31,10 @@ def test_trials_are_the_product_of_the_axes_with_preset_flags_on_top():
     names = {t.name for t in trials}
     assert "Pendulum-v1/popsan,coding=pop-poisson/s1" in names and "Pendulum-v1/dan,coding=pop-det/s0" in names
     dan = next(t for t in trials if t.preset == "dan")
-    assert dan.argv[dan.argv.index("--actor-lr") + 1] == "0.001"
-    assert "--actor-lr" not in next(t for t in trials if t.preset == "popsan").argv
-    assert dan.train_argv(Path("d"))[:6] == ["--env", "Pendulum-v1", "--preset", "dan", "--seed", "0"]
+    assert dict(dan.settings)["actor-lr"] == 1e-3
+    assert "actor-lr" not in dict(next(t for t in trials if t.preset == "popsan").settings)
+    request = dan.request()
+    assert (request.env, request.preset, request.seed, request.td3["actor_lr"]) == ("Pendulum-v1", "dan", 0, 1e-3)
 
 
 @pytest.mark.parametrize("text, seeds", [("0-3", [0, 1, 2, 3]), ("0,3,5", [0, 3, 5]), ("2", [2]), ([4, 1], [4, 1])])

@@ -26,12 +26,11 @@ resume from their resume.pt.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from lisan_deploy.atomic import write_text_atomic
@@ -46,14 +45,19 @@ RESERVED = {"env", "preset", "seed", "out", "resume", "quiet", "init", "fixed-po
 STATUS_EVERY_S = 5.0
 
 
-def flag_argv(flag: str, value) -> list[str]:
-    """`actor-lr`, 1e-4 -> ["--actor-lr", "0.0001"]; true -> ["--flag"]; a list -> several values."""
-    if value is True:
-        return ["--" + flag]
-    if value is False or value is None:
-        return []
-    values = value if isinstance(value, list) else [value]
-    return ["--" + flag, *(str(v) for v in values)]
+def settings_from_argv(argv: list[str]) -> dict:
+    """The settings of a sweep file that stores trials as lisan-train arguments: `--flag v` -> {flag: "v"},
+    `--flag v1 v2` -> {flag: ["v1", "v2"]}, a bare `--flag` -> {flag: True}."""
+    settings: dict = {}
+    flag = None
+    for token in argv:
+        if token.startswith("--"):
+            flag = token[2:]
+            settings[flag] = True
+        elif flag is not None:
+            value = settings[flag]
+            settings[flag] = token if value is True else [*(value if isinstance(value, list) else [value]), token]
+    return settings
 
 
 def value_label(value) -> str:
@@ -68,7 +72,7 @@ class Trial:
     preset: str
     seed: int
     axes: tuple[tuple[str, object], ...]  # (flag, value) of the grid's extra axes, in the grid's order
-    argv: tuple[str, ...]  # the lisan-train flags of this trial besides env, preset, seed, out
+    settings: tuple[tuple[str, object], ...]  # lisan-train option names and values besides env, preset, seed
 
     @property
     def model(self) -> str:
@@ -79,17 +83,24 @@ class Trial:
     def name(self) -> str:
         return f"{self.env}/{self.model}/s{self.seed}"
 
-    def train_argv(self, run_dir: Path) -> list[str]:
-        return ["--env", self.env, "--preset", self.preset, "--seed", str(self.seed), "--out", str(run_dir),
-                *self.argv, "--quiet"]
+    def request(self):
+        """The trial's TrainRequest (training/configure.py)."""
+        from .configure import request_from_settings
+
+        try:
+            return request_from_settings(self.env, self.preset, self.seed, dict(self.settings))
+        except LisanError as exc:
+            raise LisanError(f"trial {self.name}: {exc}") from None
 
     def to_dict(self) -> dict:
         return {"name": self.name, "env": self.env, "preset": self.preset, "seed": self.seed, "model": self.model,
-                "axes": [[flag, v] for flag, v in self.axes], "argv": list(self.argv)}
+                "axes": [[flag, v] for flag, v in self.axes], "settings": [[flag, v] for flag, v in self.settings]}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Trial":
-        return cls(d["env"], d["preset"], int(d["seed"]), tuple((f, v) for f, v in d["axes"]), tuple(d["argv"]))
+        settings = d["settings"] if "settings" in d else settings_from_argv(d["argv"]).items()
+        return cls(d["env"], d["preset"], int(d["seed"]), tuple((f, v) for f, v in d["axes"]),
+                   tuple((f, v) for f, v in settings))
 
 
 @dataclass
@@ -154,9 +165,9 @@ class Grid:
             for values in itertools.product(*self.axes.values()):
                 flags = {k.lstrip("-"): v for k, v in fixed.items()}
                 flags.update(zip(axis_flags, values))
-                argv = tuple(a for flag, v in flags.items() for a in flag_argv(flag, v))
+                settings = tuple((flag, v) for flag, v in flags.items() if v is not False and v is not None)
                 for seed in self.seeds:
-                    out.append(Trial(env, preset, seed, tuple(zip(axis_flags, values)), argv))
+                    out.append(Trial(env, preset, seed, tuple(zip(axis_flags, values)), settings))
         return out
 
 
@@ -172,14 +183,6 @@ class Task:
     def name(self) -> str:
         first = self.trials[0]
         return f"{first.env}/{first.model}" if self.batched else first.name
-
-    def train_argv(self, run_dir: Path) -> list[str]:
-        first = self.trials[0]
-        if not self.batched:
-            return first.train_argv(run_dir)
-        seeds = ",".join(str(t.seed) for t in self.trials)
-        return ["--env", first.env, "--preset", first.preset, "--seeds", seeds, "--out", str(run_dir), *first.argv,
-                "--quiet"]
 
     def to_dict(self) -> dict:
         return {"trials": [t.to_dict() for t in self.trials], "batched": self.batched}
@@ -198,36 +201,29 @@ def make_tasks(trials: list[Trial], batched: bool) -> list[Task]:
     return [Task(tuple(g), True) for g in groups.values()]
 
 
-class _RaisingParser(argparse.ArgumentParser):
-    """lisan-train's parser, reporting a bad flag as a LisanError instead of exiting."""
+def start_task(task: Task, run_dir: Path):
+    """A new trainer for a task: its trial's run, or (batched) one group of its seeds."""
+    from .configure import run_config
+    from .group import start_group
+    from .train import start_run
 
-    def error(self, message: str):
-        raise LisanError(message)
-
-
-def trial_args(trial: Trial | Task, run_dir: Path) -> tuple[argparse.Namespace, list[str]]:
-    from lisan_deploy.cli.train import build_parser
-
-    argv = trial.train_argv(run_dir)
-    parser = build_parser()
-    parser.__class__ = _RaisingParser
-    try:
-        return parser.parse_args(argv), argv
-    except LisanError as exc:
-        raise LisanError(f"trial {trial.name}: {exc}") from None
+    request = task.trials[0].request()
+    if task.batched:  # the group's own configuration carries seed 0; each seed's run carries its seed
+        return start_group(run_dir, run_config(replace(request, seed=0)), [t.seed for t in task.trials])
+    return start_run(run_dir, run_config(request))
 
 
 def check_trials(trials: list[Trial | Task], sweep_dir: Path) -> dict[str, int]:
     """Refuse the grid before anything runs: every trial's flags parse and its configuration is valid
     (presets, environments, every value checked as lisan-train checks it). Returns each trial's total
     environment steps, by name."""
-    from lisan_deploy.cli.train import run_config
+    from .configure import run_config
 
     totals = {}
     for trial in trials:
-        args, argv = trial_args(trial, sweep_dir / trial.name)
+        first = trial.trials[0] if isinstance(trial, Task) else trial
         try:
-            totals[trial.name] = run_config(args, argv).loop.total_steps
+            totals[trial.name] = run_config(first.request()).loop.total_steps
         except LisanError as exc:
             raise LisanError(f"trial {trial.name}: {exc}") from None
     return totals
@@ -373,10 +369,7 @@ def run_task(task_dict: dict, run_dir: str) -> dict:
             return read_status(run_dir)
         trainer = resume_run(run_dir)
     else:
-        from lisan_deploy.cli.train import prepare
-
-        args, argv = trial_args(task, run_dir)
-        trainer = prepare(args, argv)
+        trainer = start_task(task, run_dir)
     status = StatusWriter(run_dir, trainer.step)
     trainer.observer = status
     status.write(trainer, "running")

@@ -7,24 +7,21 @@ import dataclasses
 import sys
 from typing import Sequence
 
-from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
 from lisan_deploy.config import (CODINGS, LATERALS, PRESETS, RESETS, SPIKING_TD3_DEFAULTS, SURROGATES,
-                                 FineTuneMethod, TD3Config, preset_config, td3_defaults)
+                                 FineTuneMethod, TD3Config)
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
 from lisan_deploy.training.recipe import RECIPES, Recipe
 
+from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, parse_seeds, run_main, seed, weight_bits
+
+# Every option's stored default is None (or False for a switch): a value that is not None was given on
+# the command line, and the library fills in the rest (training/configure.py). Defaults are in the help.
 DEFAULT_STEPS = 1_000_000
 # Fine-tuning starts from a trained actor: small steps, no random-action phase.
 FINE_TUNE_DEFAULTS = {"actor_lr": 1e-5, "start_steps": 0, "expl_noise": 0.1, "actor_lr_warmup": 0,
                       "poisson_anneal": 0}
 
-
-def bits_type(text: str) -> int:
-    value = count(2)(text)
-    if value > 8:
-        raise argparse.ArgumentTypeError(f"must lie in 2..8, got {value}")
-    return value
 
 # Actor fields that can override a preset, with their help texts.
 ACTOR_FLAGS = {
@@ -81,203 +78,196 @@ def build_parser() -> argparse.ArgumentParser:
             "lisan-train --fixed-point 8 --init runs/lisan-hopper/best.pt --out runs/lisan-hopper-int8"),
         formatter_class=HelpFormatter)
     add_version(p)
-    p.add_argument("--env", default="hopper",
-                   help=f"environment: {', '.join(SHORT_NAMES)} or a Gymnasium id such as Pendulum-v1")
-    p.add_argument("--preset", default="lisan", help=f"actor preset: {', '.join(PRESETS)}")
-    p.add_argument("--recipe", choices=RECIPES, default=Recipe.PAPER.value,
+    p.add_argument("--env", default=None,
+                   help=f"environment: {', '.join(SHORT_NAMES)} or a Gymnasium id such as Pendulum-v1 (default: hopper)")
+    p.add_argument("--preset", default=None, help=f"actor preset: {', '.join(PRESETS)} (default: lisan)")
+    p.add_argument("--recipe", choices=RECIPES, default=None,
                    help="whose training recipe supplies the defaults: paper (the LISAN paper's TD3, one update "
                         "per step once the random actions end; the preset's coding) or popsan (PopSAN's public code: "
                         "updates from step 1000, 50 every 50 steps, actor lr 1e-4, Poisson coding on Hopper and "
-                        "Walker2d); flags given explicitly override it")
+                        "Walker2d); flags given explicitly override it (default: paper)")
     p.add_argument("--out", default=None, help="run directory (default runs/<preset>-<env>-s<seed>)")
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue the interrupted run in RUN_DIR (its configuration is read from there)")
-    # No stored default: with --resume, "was --steps given?" must hold for every spelling (--steps=N, --step N).
-    p.add_argument("--steps", type=count(1), default=argparse.SUPPRESS,
+    p.add_argument("--steps", type=count(1), default=None,
                    help=f"total environment steps (default: {DEFAULT_STEPS}; with --resume, the run's own)")
-    p.add_argument("--seed", type=seed, default=0, help="random seed of the run")
+    p.add_argument("--seed", type=seed, default=None, help="random seed of the run (default: 0)")
     p.add_argument("--seeds", default=None, metavar="SEEDS",
                    help="train several seeds of this configuration in one process, their networks batched "
                         "(a range 0-9 or a list 0,3,5): --out is then a group folder holding one run folder "
                         "s<seed>/ per seed, each as a single run writes it")
-    p.add_argument("--eval-every", type=count(1), default=10_000, help="evaluate and checkpoint every N steps")
-    p.add_argument("--eval-episodes", type=count(1), default=10, help="episodes per evaluation")
-    p.add_argument("--eval-max-steps", type=count(1), default=1000, help="step cap of an evaluation episode")
-    p.add_argument("--threads", type=count(0), default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--eval-every", type=count(1), default=None,
+                   help="evaluate and checkpoint every N steps (default: 10000)")
+    p.add_argument("--eval-episodes", type=count(1), default=None, help="episodes per evaluation (default: 10)")
+    p.add_argument("--eval-max-steps", type=count(1), default=None,
+                   help="step cap of an evaluation episode (default: 1000)")
+    p.add_argument("--threads", type=count(0), default=None, help="torch CPU threads (default: 0, torch's own)")
     p.add_argument("--no-obs-norm", action="store_true", help="disable the running observation normalisation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     ft = p.add_argument_group(
         "fixed-point fine-tuning (train the integer actor itself through the bit-true forward; evaluations "
         "are the integer actor's own returns; checkpoints record the fixed-point configuration)")
-    ft.add_argument("--fixed-point", metavar="BITS", type=bits_type, default=None,
+    ft.add_argument("--fixed-point", metavar="BITS", type=weight_bits, default=None,
                     help="fine-tune at this weight width (2..8) the actor given by --init")
     ft.add_argument("--init", metavar="ACTOR_OR_RUN", default=None,
                     help="the trained actor to fine-tune: an actor checkpoint (.pt, e.g. examples/hopper-lisan/actor.pt "
                          "or one from lisan-import) or a run directory (its resume.pt: critics, buffer, optimisers)")
-    ft.add_argument("--fine-tune", choices=[m.value for m in FineTuneMethod], default=FineTuneMethod.DISTILL.value,
+    ft.add_argument("--fine-tune", choices=[m.value for m in FineTuneMethod], default=None,
                     help="distill: the integer actor learns the float actor's actions on the states it visits "
-                         "itself (DAgger); td3: TD3 through the bit-true actor")
-    ft.add_argument("--critic-warmup", type=count(0), default=10_000,
+                         "itself (DAgger); td3: TD3 through the bit-true actor (default: distill)")
+    ft.add_argument("--critic-warmup", type=count(0), default=None,
                     help="td3 from a bare actor checkpoint: steps of critic-only updates (the integer actor "
-                         "collecting with exploration noise) before actor updates begin")
+                         "collecting with exploration noise) before actor updates begin (default: 10000)")
     actor = p.add_argument_group("actor (override the preset)")
     for name, (typ, nargs, help_) in ACTOR_FLAGS.items():
         actor.add_argument("--" + name.replace("_", "-"), type=typ, nargs=nargs, default=None, help=help_)
     td3 = p.add_argument_group("TD3")
     for f in dataclasses.fields(TD3Config):
         if f.name in TD3_HELP:
+            text = TD3_HELP[f.name]
             td3.add_argument("--" + f.name.replace("_", "-"), type=TD3_TYPES.get(f.name, type(f.default)),
-                             default=f.default, help=TD3_HELP[f.name])
+                             default=None, help=text if "default" in text else f"{text} (default: {f.default})")
     return p
 
 
-RESUME_FLAGS = {"--resume", "--steps", "--quiet"}
+RESUME_OPTIONS = {"resume", "steps", "quiet"}
 
 
-def given_flags(argv: Sequence[str] | None) -> set[str]:
-    """The long options written on the command line, whatever their spelling (--flag=V, an unambiguous
-    prefix), found by parsing again with every default suppressed."""
-    parser = build_parser()
-    for action in parser._actions:
-        action.default = argparse.SUPPRESS
-    given = vars(parser.parse_args(sys.argv[1:] if argv is None else argv))
-    return {a.option_strings[-1] for a in parser._actions if a.dest in given and a.option_strings}
+def given_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, str]:
+    """{dest: option} of every option given on the command line (a value that is not None or False)."""
+    return {a.dest: a.option_strings[-1] for a in parser._actions
+            if a.option_strings and getattr(args, a.dest, None) not in (None, False)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    from lisan_deploy.training.group import GroupTrainer
-
-    trainer = prepare(args, argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    trainer = prepare(args, given_options(parser, args))
     if args.resume and trainer.trained_steps >= trainer.run.loop.total_steps:
         print(f"{args.resume} is complete: it has trained all {trainer.run.loop.total_steps} steps; nothing to "
               "resume (give --steps with a larger total to train it further)", file=sys.stderr)
         return 0
-    if isinstance(trainer, GroupTrainer):
-        trainer.train(progress=not args.quiet)
-        for seat in trainer.seats:
+    history = trainer.train(progress=not args.quiet)
+    seats = getattr(trainer, "seats", None)
+    if seats is not None:
+        for seat in seats:
             best = max(h["eval_return"] for h in seat.history)
             print(f"seed {seat.seed}: last evaluation {seat.history[-1]['eval_return']:.1f}, best {best:.1f}")
         print(f"done: {trainer.step} steps x {len(trainer.seeds)} seeds; files in {trainer.group_dir}")
         return 0
-    history = trainer.train(progress=not args.quiet)
     best = max(h["eval_return"] for h in history)
     print(f"done: {trainer.step} steps, last evaluation {history[-1]['eval_return']:.1f}, best {best:.1f}; "
           f"files in {trainer.run_dir}")
     return 0
 
 
-def prepare(args: argparse.Namespace, argv: Sequence[str] | None):
-    """The Trainer that the parsed command line asks for: resumed, fine-tuning, or a new run."""
-    from lisan_deploy.training.train import resume_run, start_run
+def prepare(args: argparse.Namespace, given: dict[str, str]):
+    """The trainer that the parsed command line asks for: resumed (a run or a group), fine-tuning, a new
+    group (--seeds) or a new run. `given`: the options given, as `given_options` returns them."""
+    from lisan_deploy.training.group import start_group
+    from lisan_deploy.training.train import start_run
 
-    from . import parse_seeds
-    from lisan_deploy.training.group import is_group, resume_group, start_group
-
-    steps = getattr(args, "steps", None)  # None: not given on the command line
-    if args.resume and args.seeds is not None:
-        if is_group(args.resume):
-            raise LisanError(f"{args.resume} resumes with its own seeds: drop --seeds")
-        raise LisanError(f"{args.resume} is a single-seed run: --seeds cannot join it (resume it alone, or start "
-                         "a group with --seeds and a new --out)")
-    if args.resume and is_group(args.resume):
-        ignored = sorted(given_flags(argv) - RESUME_FLAGS)
-        if ignored:
-            raise LisanError(f"--resume continues the group as it was configured: {', '.join(ignored)} cannot be "
-                             "changed (only --steps and --quiet)")
-        trainer = resume_group(args.resume, total_steps=steps)
-        if trainer.trained_steps < trainer.run.loop.total_steps:
-            print(f"resuming the group {args.resume} ({len(trainer.seeds)} seeds) at step {trainer.step}",
-                  file=sys.stderr)
-        return trainer
+    if args.resume:
+        return resume(args, given)
     if args.seeds is not None:
         seeds = parse_seeds(args.seeds)
         if args.fixed_point is not None or args.init is not None:
             raise LisanError("--seeds trains new runs; fixed-point fine-tuning (--fixed-point, --init) takes one "
                              "actor at a time")
-        if "--seed" in given_flags(argv):
+        if "seed" in given:
             raise LisanError("give either --seed (one run) or --seeds (a group), not both")
-        run = run_config(args, argv)
-        out = args.out or f"runs/{args.preset}-{args.env}-s{seeds[0]}-{seeds[-1]}"
-        return start_group(out, run, seeds)
-    if args.resume:
-        ignored = sorted(given_flags(argv) - RESUME_FLAGS)
-        if ignored:
-            raise LisanError(f"--resume continues the run as it was configured: {', '.join(ignored)} cannot be "
-                             "changed (only --steps and --quiet)")
-        trainer = resume_run(args.resume, total_steps=steps)
-        if trainer.trained_steps < trainer.run.loop.total_steps:
-            print(f"resuming {args.resume} at step {trainer.step}", file=sys.stderr)
-    elif args.fixed_point is not None or args.init is not None:
-        trainer = start_fine_tune(args, argv, steps)
-    else:
-        run = run_config(args, argv)
-        out = args.out or f"runs/{args.preset}-{args.env}-s{args.seed}"
-        trainer = start_run(out, run)
-        td3_cfg, total = run.td3, run.loop.total_steps
-        if total <= td3_cfg.start_steps:
-            print(f"lisan-train: warning: --steps {total} is not above --start-steps {td3_cfg.start_steps}: "
-                  "every action is random and the run ends in its random-action phase", file=sys.stderr)
-        if total < td3_cfg.first_update:
-            print(f"lisan-train: warning: --steps {total} is below the first update (step {td3_cfg.first_update}): "
-                  "no update happens (the actor stays as initialised)", file=sys.stderr)
+        run = run_config(request(args, 0))  # the group's own configuration; each seed's run carries its seed
+        return start_group(args.out or f"runs/{run_name(args)}-s{seeds[0]}-{seeds[-1]}", run, seeds)
+    if args.fixed_point is not None or args.init is not None:
+        return start_fine_tune(args, given)
+    run = run_config(request(args, args.seed or 0))
+    trainer = start_run(args.out or f"runs/{run_name(args)}-s{args.seed or 0}", run)
+    warn_early_end(run)
     return trainer
 
 
-def run_config(args, argv):
-    """The RunConfig of a new training run from parsed flags: the recipe's defaults under the flags given."""
-    from lisan_deploy.envs import resolve_env_id
-    from lisan_deploy.training.train import LoopConfig, RunConfig
-
-    given = given_flags(argv)
-    recipe = Recipe(args.recipe)
-    overrides = {name: getattr(args, name) for name in ACTOR_FLAGS}
-    if args.no_obs_norm:
-        overrides["obs_norm"] = False
-    actor_cfg = preset_config(args.preset, **overrides)
-    coding = recipe.coding(resolve_env_id(args.env), actor_cfg.architecture)
-    if coding is not None and "--coding" not in given:
-        actor_cfg = actor_cfg.replace(coding=coding)
-    td3 = {f: getattr(args, f) for f in TD3_HELP}
-    for defaults in (td3_defaults(actor_cfg), recipe.td3_defaults()):  # the recipe's last: it names its lr
-        td3.update({k: v for k, v in defaults.items() if "--" + k.replace("_", "-") not in given})
-    steps = getattr(args, "steps", None)
-    loop = LoopConfig(env=args.env, total_steps=DEFAULT_STEPS if steps is None else steps, seed=args.seed,
-                      eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                      eval_max_steps=args.eval_max_steps, threads=args.threads)
-    return RunConfig(actor_cfg, TD3Config(**td3), loop, recipe=recipe.value)
+def run_name(args) -> str:
+    return f"{args.preset or 'lisan'}-{args.env or 'hopper'}"
 
 
-def start_fine_tune(args, argv, steps):
+def request(args, seed_: int):
+    """The TrainRequest of the flags given."""
+    from lisan_deploy.training.configure import TrainRequest
+
+    chosen = lambda names: {n: getattr(args, n) for n in names if getattr(args, n) is not None}  # noqa: E731
+    actor = chosen(ACTOR_FLAGS)
+    if "hidden" in actor:
+        actor["hidden"] = tuple(actor["hidden"])
+    return TrainRequest(env=args.env or "hopper", preset=args.preset or "lisan", recipe=args.recipe or "paper",
+                        seed=seed_, total_steps=args.steps, obs_norm=not args.no_obs_norm, actor=actor,
+                        td3=chosen(TD3_HELP), loop=chosen(("eval_every", "eval_episodes", "eval_max_steps",
+                                                           "threads")))
+
+
+def run_config(req):
+    from lisan_deploy.training.configure import run_config as resolve
+
+    return resolve(req)
+
+
+def resume(args, given: dict[str, str]):
+    from lisan_deploy.training.group import is_group, resume_group
+    from lisan_deploy.training.train import resume_run
+
+    group = is_group(args.resume)
+    if args.seeds is not None:
+        if group:
+            raise LisanError(f"{args.resume} resumes with its own seeds: drop --seeds")
+        raise LisanError(f"{args.resume} is a single-seed run: --seeds cannot join it (resume it alone, or start "
+                         "a group with --seeds and a new --out)")
+    ignored = sorted(option for dest, option in given.items() if dest not in RESUME_OPTIONS)
+    if ignored:
+        raise LisanError(f"--resume continues the {'group' if group else 'run'} as it was configured: "
+                         f"{', '.join(ignored)} cannot be changed (only --steps and --quiet)")
+    trainer = (resume_group if group else resume_run)(args.resume, total_steps=args.steps)
+    if trainer.trained_steps < trainer.run.loop.total_steps:
+        what = f"the group {args.resume} ({len(trainer.seeds)} seeds)" if group else args.resume
+        print(f"resuming {what} at step {trainer.step}", file=sys.stderr)
+    return trainer
+
+
+def warn_early_end(run) -> None:
+    td3_cfg, total = run.td3, run.loop.total_steps
+    if total <= td3_cfg.start_steps:
+        print(f"lisan-train: warning: --steps {total} is not above --start-steps {td3_cfg.start_steps}: "
+              "every action is random and the run ends in its random-action phase", file=sys.stderr)
+    if total < td3_cfg.first_update:
+        print(f"lisan-train: warning: --steps {total} is below the first update (step {td3_cfg.first_update}): "
+              "no update happens (the actor stays as initialised)", file=sys.stderr)
+
+
+def start_fine_tune(args, given: dict[str, str]):
     from lisan_deploy.config import FineTuneConfig
+    from lisan_deploy.envs import resolve_env_id
     from lisan_deploy.training.finetune import check_fine_tunable, load_source
     from lisan_deploy.training.train import LoopConfig, RunConfig, start_run
 
     if args.fixed_point is None or args.init is None:
         raise LisanError("fixed-point fine-tuning needs both --fixed-point BITS and --init ACTOR_OR_RUN")
-    given = given_flags(argv)
-    actor_flags = sorted(f for f in given if f.lstrip("-").replace("-", "_") in ACTOR_FLAGS
-                         or f in ("--preset", "--no-obs-norm"))
+    actor_flags = sorted(option for dest, option in given.items() if dest in ACTOR_FLAGS
+                         or dest in ("preset", "no_obs_norm"))
     if actor_flags:
         raise LisanError(f"--init fine-tunes the given actor as it is: {', '.join(actor_flags)} cannot change it")
     source = load_source(args.init)
     check_fine_tunable(source.actor, args.init)
-    if "--env" in given:
-        from lisan_deploy.envs import resolve_env_id
-
-        if resolve_env_id(args.env) != source.env_id:
-            raise LisanError(f"{args.init} was trained on {source.env_id}, not {resolve_env_id(args.env)}")
-    td3 = {f: getattr(args, f) for f in TD3_HELP}
-    td3.update({k: v for k, v in FINE_TUNE_DEFAULTS.items() if "--" + k.replace("_", "-") not in given})
+    if args.env is not None and resolve_env_id(args.env) != source.env_id:
+        raise LisanError(f"{args.init} was trained on {source.env_id}, not {resolve_env_id(args.env)}")
+    td3 = dict(FINE_TUNE_DEFAULTS, **{f: getattr(args, f) for f in TD3_HELP if getattr(args, f) is not None})
     if source.td3 is not None:  # the run's critics continue as they are, its buffer travels whole
         td3["critic_hidden"] = tuple(source.td3["critic_hidden"])
-        td3["buffer_size"] = max(td3["buffer_size"], int(source.td3["buffer_size"]))
-    loop = LoopConfig(env=source.env_id, total_steps=100_000 if steps is None else steps, seed=args.seed,
-                      eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                      eval_max_steps=args.eval_max_steps, threads=args.threads)
-    ft = FineTuneConfig(bits=args.fixed_point, method=args.fine_tune, source=str(args.init),
-                        critic_warmup=args.critic_warmup)
-    out = args.out or f"runs/{source.actor.config.preset}-int{args.fixed_point}-{args.fine_tune}-s{args.seed}"
+        td3["buffer_size"] = max(td3.get("buffer_size", TD3Config.buffer_size), int(source.td3["buffer_size"]))
+    loop = {k: getattr(args, k) for k in ("eval_every", "eval_episodes", "eval_max_steps", "threads")
+            if getattr(args, k) is not None}
+    loop = LoopConfig(env=source.env_id, total_steps=100_000 if args.steps is None else args.steps,
+                      seed=args.seed or 0, **loop)
+    ft = FineTuneConfig(bits=args.fixed_point, method=args.fine_tune or FineTuneMethod.DISTILL.value,
+                        source=str(args.init), critic_warmup=10_000 if args.critic_warmup is None else args.critic_warmup)
+    out = args.out or f"runs/{source.actor.config.preset}-int{args.fixed_point}-{ft.method}-s{args.seed or 0}"
     trainer = start_run(out, RunConfig(source.actor.config, TD3Config(**td3), loop, ft), source)
     if trainer.warm_critics and loop.total_steps <= ft.critic_warmup:
         print(f"lisan-train: warning: --steps {loop.total_steps} is within the critic warm-up (--critic-warmup "
