@@ -83,7 +83,7 @@ done
 
 ACTOR="$REPO/examples/hopper-lisan-int8/actor.pt"
 step "lisan-export --int8 $ACTOR"
-"$V/lisan-export" "$ACTOR" --int8 --out-dir out --name actor --calibration-episodes 1 --max-steps 200
+"$V/lisan-export" "$ACTOR" --int8 --out out --name actor --calibration-episodes 1 --max-steps 200
 step "lisan-netlist check"
 "$V/lisan-netlist" check out/actor.int8.netlist.json
 step "lisan-run: one closed-loop episode"

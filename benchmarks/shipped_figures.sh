@@ -10,7 +10,7 @@ versions() { python -c "from lisan_deploy.provenance import versions_line; print
 res=benchmarks/results
 mkdir -p "$work" "$res"
 cp "$ckpt" "$work/$name.pt"
-{ versions; lisan-export --int8 "$work/$name.pt" --out-dir "$work" --force; } | tee "$res/$name-export.txt"
+{ versions; lisan-export --int8 "$work/$name.pt" --out "$work" --force; } | tee "$res/$name-export.txt"
 net="$work/$name.int8.netlist.json"
 { versions; lisan-run "$net" --episodes 10 --seed 0 --log "$work/run.mcap" --force; } | tee "$res/$name-run.txt"
 { versions; lisan-verify "$work/run.mcap" --against "$work/$name.pt" --closed-loop --plot "$work/verify.png"; } | tee "$res/$name-verify.txt"
