@@ -47,7 +47,7 @@ def _require_nir():
     try:
         import nir
     except ImportError:
-        raise LisanError("--nir needs the nir package: pip install 'lisan-deploy[nir]'") from None
+        raise LisanError("writing NIR needs the nir package: pip install 'lisan-deploy[nir]'") from None
     return nir
 
 

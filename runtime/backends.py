@@ -19,15 +19,20 @@ from lisan_deploy.netlist import Netlist
 from .engine import Engine, EngineResult
 
 
+class MissingOnnxModel(LisanError):
+    """No integer ONNX model where the onnx backend looks for it (beside the netlist, or the file named)."""
+
+
 class OnnxBackend:
     def __init__(self, netlist: Netlist, content_hash: str, onnx_path: str | Path):
         try:
             import onnxruntime as ort
         except ImportError:
-            raise LisanError("--backend onnx needs onnxruntime (pip install onnxruntime)") from None
+            raise LisanError("the onnx backend needs onnxruntime (pip install onnxruntime)") from None
         path = Path(onnx_path)
         if not path.is_file():
-            raise LisanError(f"integer ONNX model not found: {path} (write it with lisan-export --int8, or give --onnx)")
+            raise MissingOnnxModel(f"integer ONNX model not found: {path} (export it beside the netlist, or name "
+                                   "the file it is in)")
         try:
             self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types for a bad file

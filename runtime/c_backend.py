@@ -64,7 +64,7 @@ def find_compiler() -> str:
     for name in ("cc", "gcc", "clang"):
         if shutil.which(name):
             return shutil.which(name)
-    raise NoCompiler("--backend c needs a C compiler: none found (set CC, or install gcc or clang)")
+    raise NoCompiler("the c backend needs a C compiler: none found (set CC, or install gcc or clang)")
 
 
 def compiler_identity(cc: str) -> str:

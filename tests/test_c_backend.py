@@ -143,7 +143,9 @@ def test_no_compiler_is_one_line(tmp_path_factory, tmp_path):
     res = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.run", str(ex.netlist), "--backend", "c",
                           "--no-log", "--max-steps", "5"], capture_output=True, text=True, cwd=tmp_path,
                          env={"PATH": str(empty), "HOME": str(tmp_path), "CC": ""})
-    assert_one_line_error(res, "lisan-run", "needs a C compiler")
+    line = assert_one_line_error(res, "lisan-run")
+    assert line == ("lisan-run: error: the c backend needs a C compiler: none found (set CC, or install gcc or clang), "
+                    f"and no cached build of this netlist for this CPU in {tmp_path / '.cache' / 'lisan-deploy' / 'c'}")
 
 
 def test_no_code_for_a_netlist_whose_bounds_do_not_prove_int32(tmp_path):

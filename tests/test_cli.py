@@ -84,7 +84,8 @@ def test_resume_corrupt_state(tmp_path):
 
     # a new run into a directory that holds one is refused (not silently overwritten)
     assert_one_line_error(lisan_train(*common, "--steps", "400", "--out", "run", cwd=tmp_path),
-                          "already holds a run")
+                          "lisan-train: error: run already holds a run: resume it instead of starting one there: "
+                          "lisan-train --resume run")
 
 
 # Every flag lisan-train documents, written out by hand.

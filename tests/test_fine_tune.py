@@ -192,7 +192,9 @@ def test_bad_fine_tuning_input_is_one_line_and_writes_nothing(source, tmp_path):
     fixed = tmp_path / "fixed"
     fine_tune(fixed, source["actor"], "--fixed-point", "8", "--steps", "200")
     cases = {
-        "dan": (["--fixed-point", "8", "--init", str(source["dan"])], "spiking actor"),
+        "dan": (["--fixed-point", "8", "--init", str(source["dan"])],
+                f"lisan-train: error: {source['dan']}: fixed-point fine-tuning needs a spiking actor; a dan actor has "
+                "no integer form"),
         "width": (["--fixed-point", "9", "--init", str(source["actor"])], "2..8"),
         "width-low": (["--fixed-point", "1", "--init", str(source["actor"])], "must lie in 2..8, got 1"),
         "no-init": (["--fixed-point", "8"], "--init"),

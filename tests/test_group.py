@@ -97,7 +97,10 @@ def test_seeds_cannot_join_a_single_run_nor_a_seat_resume_alone(tmp_path):
     assert run_cli(*TINY, "--preset", "dan", "--seeds", "0,1", "--steps", "800", "--out", tmp_path / "g",
                    cwd=tmp_path).returncode == 0
     res = run_cli("--resume", tmp_path / "g" / "s1", cwd=tmp_path)
-    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "resume the group" in res.stderr
+    group = tmp_path / "g"
+    assert res.returncode == 2 and res.stderr == (f"lisan-train: error: {group / 's1'} is one seed of a group trained "
+                                                  f"together: resume the group ({group}) instead: lisan-train --resume "
+                                                  f"{group}\n")
     res = run_cli("--resume", tmp_path / "g", "--seeds", "0,1", cwd=tmp_path)
     assert res.returncode == 2 and "drop --seeds" in res.stderr
     res = run_cli(*TINY, "--seeds", "0,1", "--seed", "4", "--out", tmp_path / "h", cwd=tmp_path)

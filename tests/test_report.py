@@ -99,7 +99,9 @@ def test_lisan_report_writes_the_table_and_figures(tmp_path):
     assert refused.returncode == 2 and "--force" in refused.stderr and (other / "table2.md").read_text() == "my notes"
     empty = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.report", str(tmp_path)], capture_output=True,
                            text=True)
-    assert empty.returncode == 2 and "no sweep" in empty.stderr and empty.stderr.count("\n") == 1
+    assert empty.returncode == 2 and empty.stderr == (
+        f"lisan-report: error: {tmp_path} holds no sweep (no sweep.json) and no seed group (no group.json): run a "
+        "sweep there first (lisan-sweep), or train a seed group there (lisan-train --seeds)\n")
 
 
 def test_fig5_compares_a_coding_axis_with_the_presets_own_coding(tmp_path):

@@ -38,7 +38,8 @@ EXPECTED = {
     "invalid JSON": ("broken.netlist.json", "not a JSON document"),
     "not a netlist": ("not a lisan-netlist document",),
     "edited netlist": ("content hash does not match",),
-    "missing ONNX": ("integer ONNX model not found", "nope.onnx"),
+    "missing ONNX": ("integer ONNX model not found: ", "nope.onnx (export it beside the netlist, or name the file it "
+                     "is in): lisan-export --int8 writes it, --onnx names it"),
     "ONNX of another netlist": ("was not exported from this netlist",),
     "unknown env": ("unknown environment 'nosuchenv'",),
 }

@@ -15,7 +15,8 @@ import pytest
 from _processes import kill_family
 from lisan_deploy.errors import LisanError
 from lisan_deploy.seeds import parse_seeds
-from lisan_deploy.training.sweep import Grid, check_trials, open_sweep, read_status, save_sweep
+from lisan_deploy.training.sweep import (Grid, NoSweepYet, OtherSeedBatching, OtherTrials, check_trials, open_sweep,
+                                        read_status, save_sweep)
 
 
 def grid(**kw):
@@ -73,8 +74,12 @@ def test_a_sweep_directory_of_another_grid_is_refused_unless_extended(tmp_path):
     save_sweep(tmp_path, g, trials)
     assert open_sweep(tmp_path, None, extend=False)[1] == trials  # no grid: continue the stored one
     assert open_sweep(tmp_path, grid(), extend=False)[1] == trials
-    with pytest.raises(LisanError, match="another grid"):
+    with pytest.raises(OtherTrials, match="another grid .this one adds Pendulum-v1/popsan/s2.: extend the sweep"):
         open_sweep(tmp_path, grid(seeds=[0, 1, 2]), extend=False)
+    with pytest.raises(OtherSeedBatching, match="does not batch its seeds"):
+        open_sweep(tmp_path, grid(batch_seeds=True), extend=False)
+    with pytest.raises(NoSweepYet, match="holds no sweep yet: give a grid to start one"):
+        open_sweep(tmp_path / "new", None, extend=False)
     g2, more = open_sweep(tmp_path, grid(seeds=[2]), extend=True)
     assert more[:4] == trials and {t.seed for t in more[4:]} == {2} and g2.seeds == [0, 1, 2]
     with pytest.raises(LisanError, match="other flags"):
@@ -83,6 +88,23 @@ def test_a_sweep_directory_of_another_grid_is_refused_unless_extended(tmp_path):
     (tmp_path / "other" / "x").write_text("")
     with pytest.raises(LisanError, match="not empty"):
         open_sweep(tmp_path / "other", grid(), extend=False)
+
+
+def test_the_command_names_the_flags_that_give_or_extend_a_grid(tmp_path):
+    """The library's refusals in its own terms, and the flags that act on them added by lisan-sweep."""
+    def sweep(*args):
+        return subprocess.run([sys.executable, "-m", "lisan_deploy.cli.sweep", *map(str, args)], capture_output=True,
+                              text=True, timeout=120)
+
+    res = sweep(tmp_path / "new")
+    assert res.returncode == 2 and res.stderr == (f"lisan-sweep: error: {tmp_path / 'new'} holds no sweep yet: give a "
+                                                  "grid to start one (--grid FILE, or --env/--preset/--seeds)\n")
+    stored = grid(flags={"steps": 1000, "threads": 1})  # as the command's grid: threads from --cpus-per-trial
+    save_sweep(tmp_path / "sw", *open_sweep(tmp_path / "sw", stored, extend=False))
+    res = sweep(tmp_path / "sw", "--env", "Pendulum-v1", "--preset", "dan", "--seeds", "0-2", "--set", "steps=1000")
+    assert res.returncode == 2 and res.stderr == (
+        f"lisan-sweep: error: {tmp_path / 'sw'} holds a sweep of another grid (this one adds Pendulum-v1/dan/s2): "
+        "extend the sweep with this grid's trials, or give another directory (--extend)\n")
 
 
 def sweep_cmd(sweep_dir):
@@ -171,7 +193,10 @@ def test_a_batched_sweep_trains_each_configuration_as_one_group_in_the_report_la
     assert not missing and len(groups) == 1 and len(groups[0].curves) == 2
     assert table2(groups)[0].at_step in (400, 800)
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)  # the stored grid batches
-    assert again.returncode == 2 and "another grid" in again.stderr
+    assert again.returncode == 2 and again.stderr == (
+        f"lisan-sweep: error: {sweep_dir} holds a sweep of another grid: it batches its seeds (batch_seeds); continue "
+        f"it as it is, with no grid, or give another directory (--batch-seeds; lisan-sweep {sweep_dir} alone "
+        "continues it)\n")
 
 
 @pytest.mark.slow

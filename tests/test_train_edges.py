@@ -24,7 +24,9 @@ def test_resume_refuses_a_total_below_the_steps_already_trained(tmp_path):
                        cwd=tmp_path).returncode == 0
     before = {p.name: p.read_bytes() for p in run.iterdir()}
     res = lisan_train("--resume", str(run), "--steps", "300", cwd=tmp_path)
-    assert_one_line_error(res, "lisan-train", "--steps 300", "600")
+    line = assert_one_line_error(res, "lisan-train")
+    assert line == (f"lisan-train: error: a total of 300 steps is below the 600 steps {run} has already trained; "
+                    "give a total of at least 600 (--steps 600 or more)")
     assert {p.name: p.read_bytes() for p in run.iterdir()} == before, "nothing rewritten"
 
 

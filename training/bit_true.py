@@ -349,7 +349,7 @@ class BitTrueActor(nn.Module):
     def __init__(self, actor, fp: FixedPointConfig):
         super().__init__()
         if actor.config.architecture is not Architecture.SPIKING:
-            raise LisanError(f"--fixed-point needs a spiking actor; preset {actor.config.preset!r} is not one")
+            raise LisanError(f"the bit-true forward needs a spiking actor; preset {actor.config.preset!r} is not one")
         self.actor, self.fixed_point = actor, fp
         self.config = actor.config
 

@@ -79,7 +79,7 @@ def load_source(path: str | Path) -> Source:
 
 def check_fine_tunable(actor: torch.nn.Module, path) -> None:
     if actor.config.architecture is not Architecture.SPIKING:
-        raise LisanError(f"{path}: --fixed-point needs a spiking actor; a {actor.config.preset} actor has no "
+        raise LisanError(f"{path}: fixed-point fine-tuning needs a spiking actor; a {actor.config.preset} actor has no "
                          "integer form")
 
 

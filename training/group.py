@@ -43,7 +43,8 @@ from .denormals import flushed_denormals, start_workers_flushed
 from .ensemble import EnsembleActor, EnsembleCritic
 from .ensemble_td3 import EnsembleTD3Agent
 from .evaluate import DEAD_SAMPLE, evaluate, output_saturation
-from .train import EVAL_SEED_OFFSET, OBSERVE_EVERY, RunConfig, complete_actor_config, record_evaluation, write_curve_plot
+from .train import (EVAL_SEED_OFFSET, OBSERVE_EVERY, RunConfig, RunExists, TotalBelowTrained, complete_actor_config,
+                    record_evaluation, write_curve_plot)
 
 GROUP_FILE = "group.json"
 NEXT = "resume-next.pt"
@@ -75,7 +76,7 @@ def seed_dir(group_dir: Path, seed: int) -> Path:
 class GroupTrainer:
     def __init__(self, group_dir: str | Path, run: RunConfig, seeds: list[int]):
         if run.fine_tune is not None:
-            raise LisanError("--seeds trains new runs; fixed-point fine-tuning takes one actor at a time")
+            raise LisanError("a seed group trains new runs; fixed-point fine-tuning takes one actor at a time")
         self.group_dir, self.run, self.seeds = Path(group_dir), run, list(seeds)
         loop = run.loop
         if loop.threads:
@@ -313,7 +314,7 @@ def start_group(group_dir: str | Path, run: RunConfig, seeds: list[int]) -> Grou
     group_dir = Path(group_dir)
     lock = lock_folder(group_dir) if group_dir.is_dir() else None  # a group in progress there is refused first
     if (group_dir / GROUP_FILE).exists() or (group_dir / "run.json").exists():
-        raise LisanError(f"{group_dir} already holds a run: continue it with --resume {group_dir}")
+        raise RunExists(group_dir)
     trainer = GroupTrainer(group_dir, run, seeds)  # bad names fail here, before anything is written
     trainer.folder_lock = lock or lock_folder(group_dir)
     write_group_file(group_dir, trainer.run, seeds)
@@ -361,8 +362,7 @@ def resume_group(group_dir: str | Path, total_steps: int | None = None) -> Group
     trainer.trained_steps = reached
     if total_steps is not None:
         if total_steps < reached:
-            raise LisanError(f"--steps {total_steps} is below the {reached} steps {group_dir} has already trained; "
-                             f"give a total of at least {reached}")
+            raise TotalBelowTrained(total_steps, reached, group_dir)
         write_group_file(group_dir, trainer.run, seeds, resume_step=committed)
         for seat in trainer.seats:
             write_text_atomic(seat.run_dir / "run.json", json.dumps(trainer.seed_run(seat).to_dict(), indent=2))

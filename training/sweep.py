@@ -230,6 +230,18 @@ def check_trials(trials: list[Trial | Task], sweep_dir: Path) -> dict[str, int]:
 
 
 # -- the sweep directory -----------------------------------------------------------------------------
+class NoSweepYet(LisanError):
+    """No grid given, and none stored in the sweep directory to continue."""
+
+
+class OtherSeedBatching(LisanError):
+    """The grid batches its seeds where the stored sweep does not, or the other way round."""
+
+
+class OtherTrials(LisanError):
+    """The grid adds trials to the stored sweep, or lacks some of its trials, and extending was not asked for."""
+
+
 def open_sweep(sweep_dir: Path, grid: Grid | None, extend: bool) -> tuple[Grid, list[Trial]]:
     """The sweep's grid and trials: a new one, the one already in `sweep_dir` (grid None or equal), or,
     with `extend`, the union of both. A different grid without `extend` is refused."""
@@ -247,15 +259,15 @@ def open_sweep(sweep_dir: Path, grid: Grid | None, extend: bool) -> tuple[Grid, 
         raise LisanError(f"{sweep_dir} is not empty and holds no sweep ({SWEEP_FILE}): give another directory")
     if grid is None:
         if stored is None:
-            raise LisanError(f"{sweep_dir} holds no sweep yet: give a grid (--grid FILE, or --env/--preset/--seeds)")
+            raise NoSweepYet(f"{sweep_dir} holds no sweep yet: give a grid to start one")
         return stored[1], stored[0]
     trials = grid.trials()
     if stored is not None:
         old_trials, old_grid = stored
         if grid.batch_seeds != old_grid.batch_seeds:
             how = "batches" if old_grid.batch_seeds else "does not batch"
-            raise LisanError(f"{sweep_dir} holds a sweep of another grid: it {how} its seeds (--batch-seeds); "
-                             f"continue it as it is (lisan-sweep {sweep_dir}) or give another directory")
+            raise OtherSeedBatching(f"{sweep_dir} holds a sweep of another grid: it {how} its seeds (batch_seeds); "
+                                    "continue it as it is, with no grid, or give another directory")
         old = {t.name: t for t in old_trials}
         changed = [t.name for t in trials if t.name in old and old[t.name] != t]
         if changed:
@@ -265,8 +277,8 @@ def open_sweep(sweep_dir: Path, grid: Grid | None, extend: bool) -> tuple[Grid, 
         missing = [name for name in old if name not in {t.name for t in trials}]
         if (added or missing) and not extend:
             what = f"adds {added[0].name}" if added else f"lacks {missing[0]}"
-            raise LisanError(f"{sweep_dir} holds a sweep of another grid (this one {what}): --extend adds this "
-                             "grid's trials to it, or give another directory")
+            raise OtherTrials(f"{sweep_dir} holds a sweep of another grid (this one {what}): extend the sweep with "
+                              "this grid's trials, or give another directory")
         trials = old_trials + added
         grid = merge_grids(old_grid, grid)
     return grid, trials

@@ -403,12 +403,46 @@ def write_curve_plot(history: list[dict], path: Path, title: str) -> None:
     save_figure(fig, path, dpi=120)
 
 
+class RunExists(LisanError):
+    """`folder` already holds a run (or a seed group): resume it rather than start another there."""
+
+    def __init__(self, folder: Path):
+        super().__init__(f"{folder} already holds a run: resume it instead of starting one there")
+        self.folder = folder
+
+    def __reduce__(self):  # pickled by its folder (a trial's error crosses Ray), not by its message
+        return type(self), (self.folder,)
+
+
+class TotalBelowTrained(LisanError):
+    """A new step total below the steps a run (or group) has already trained."""
+
+    def __init__(self, total: int, reached: int, folder: Path):
+        super().__init__(f"a total of {total} steps is below the {reached} steps {folder} has already trained; "
+                         f"give a total of at least {reached}")
+        self.total, self.reached, self.folder = total, reached, folder
+
+    def __reduce__(self):
+        return type(self), (self.total, self.reached, self.folder)
+
+
+class SeedOfGroup(LisanError):
+    """`folder` is one seed of the seed group in `group`: only the group resumes."""
+
+    def __init__(self, folder: Path, group: Path):
+        super().__init__(f"{folder} is one seed of a group trained together: resume the group ({group}) instead")
+        self.folder, self.group = folder, group
+
+    def __reduce__(self):
+        return type(self), (self.folder, self.group)
+
+
 def start_run(run_dir: str | Path, run: RunConfig, source: Source | None = None) -> Trainer:
     """A new run in `run_dir`; with `source` (and run.fine_tune), fixed-point fine-tuning of it."""
     run_dir = Path(run_dir)
     lock = lock_folder(run_dir) if run_dir.is_dir() else None  # a run in progress there is refused first
     if (run_dir / "resume.pt").exists() or (run_dir / "run.json").exists():
-        raise LisanError(f"{run_dir} already holds a run: continue it with --resume {run_dir}")
+        raise RunExists(run_dir)
     trainer = Trainer(run_dir, run, source)  # bad names fail here, before anything is written
     trainer.folder_lock = lock or lock_folder(run_dir)
     if source is not None:
@@ -449,8 +483,7 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
         if state.get("format") != "lisan-train-state":
             raise LisanError(f"{state_path}: not a lisan-deploy training state")
         if state.get("group"):
-            raise LisanError(f"{run_dir} is one seed of a group trained together: resume the group "
-                             f"(lisan-train --resume {run_dir.parent})")
+            raise SeedOfGroup(run_dir, run_dir.parent)
         try:
             trainer.load_state_dict(state)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
@@ -463,7 +496,6 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
     trainer.trained_steps = reached
     if total_steps is not None:
         if total_steps < reached:
-            raise LisanError(f"--steps {total_steps} is below the {reached} steps {run_dir} has already trained; "
-                             f"give a total of at least {reached}")
+            raise TotalBelowTrained(total_steps, reached, run_dir)
         write_text_atomic(run_dir / "run.json", json.dumps(trainer.run.to_dict(), indent=2))
     return trainer

@@ -5,9 +5,10 @@ the flag, `prog: error: argument --steps: must be at least 1, got 0`, without th
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Mapping, Sequence
 
 from ..errors import LisanError
 from ..fixedpoint.arith import weight_bits_problem
@@ -56,6 +57,19 @@ def add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
                         help="print the toolkit's version and exit")
     return parser
+
+
+@contextlib.contextmanager
+def flag_hints(hints: Mapping[type[LisanError], Callable[[LisanError], str]]) -> Iterator[None]:
+    """Inside: a library error of a type in `hints` is raised again as `hints[type](exc)`, one line that adds
+    the flag acting on it (the library states what is wrong in its own terms, never naming a flag)."""
+    try:
+        yield
+    except LisanError as exc:
+        for kind, hint in hints.items():
+            if isinstance(exc, kind):
+                raise LisanError(hint(exc)) from None
+        raise
 
 
 def run_main(prog: str, main: Callable[[Sequence[str] | None], int | None], argv: Sequence[str] | None = None) -> int:

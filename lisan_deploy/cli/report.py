@@ -63,9 +63,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         neuron_figure(args.neurons)
     if args.sweep_dir is None:
         return 0
-    from lisan_deploy.report.results import population, population_markdown, read_sweep, table2, table2_csv, table2_markdown
+    from lisan_deploy.report.results import (NoSweep, population, population_markdown, read_sweep, table2, table2_csv,
+                                             table2_markdown)
 
-    groups, missing = read_sweep(args.sweep_dir, finished_only=args.finished)
+    try:
+        groups, missing = read_sweep(args.sweep_dir, finished_only=args.finished)
+    except NoSweep as exc:
+        raise LisanError(f"{exc} (lisan-train --seeds)") from None
     if not groups:
         what = "is finished" if args.finished else "has an evaluation"
         raise LisanError(f"{args.sweep_dir}: no trial {what} yet ({len(missing)} trials)")

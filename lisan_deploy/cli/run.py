@@ -107,6 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from tqdm import tqdm
 
+    from lisan_deploy.runtime.backends import MissingOnnxModel
     from lisan_deploy.runtime.deploy import OtherEnvVersion, RunOptions, default_log_path, run_closed_loop
 
     path = Path(args.netlist)
@@ -130,6 +131,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  note=lambda text: print(f"lisan-run: note: --max-steps {text}", file=sys.stderr))
     except OtherEnvVersion as exc:
         raise LisanError(f"{exc}: give --any-env-version to run it anyway") from None
+    except MissingOnnxModel as exc:
+        raise LisanError(f"{exc}: lisan-export --int8 writes it, --onnx names it") from None
     finally:
         signal.signal(signal.SIGINT, previous)
         for bar in bars:

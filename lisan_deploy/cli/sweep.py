@@ -10,12 +10,13 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, real, run_main
+from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, flag_hints, real, run_main
 from lisan_deploy.errors import LisanError, shorten
 
 from . import parse_seeds
 
-from lisan_deploy.training.sweep import Grid, Task, check_trials, make_tasks, open_sweep, read_status, save_sweep, write_status
+from lisan_deploy.training.sweep import (Grid, NoSweepYet, OtherSeedBatching, OtherTrials, Task, check_trials, make_tasks,
+                                        open_sweep, read_status, save_sweep, write_status)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -269,7 +270,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     check_address(args.address)
     sweep_dir = Path(args.sweep_dir)
     grid = grid_from_args(args)
-    grid, all_trials = open_sweep(sweep_dir, grid, args.extend)
+    with flag_hints({NoSweepYet: lambda exc: f"{exc} (--grid FILE, or --env/--preset/--seeds)",
+                     OtherSeedBatching: lambda exc: f"{exc} (--batch-seeds; lisan-sweep {sweep_dir} alone "
+                                                    "continues it)",
+                     OtherTrials: lambda exc: f"{exc} (--extend)"}):
+        grid, all_trials = open_sweep(sweep_dir, grid, args.extend)
     trials = make_tasks(all_trials, grid.batch_seeds)
     totals = check_trials(trials, sweep_dir)
     pending = [t for t in trials if read_status(sweep_dir / t.name)["state"] != "done"]

@@ -13,7 +13,8 @@ from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
 from lisan_deploy.training.recipe import RECIPES, Recipe
 
-from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, parse_seeds, run_main, seed, weight_bits
+from . import (HelpFormatter, OneLineErrorParser, add_version, count, examples, flag_hints, parse_seeds, run_main, seed,
+               weight_bits)
 
 # Every option's stored default is None (or False for a switch): a value that is not None was given on
 # the command line, and the library fills in the rest (training/configure.py). Defaults are in the help.
@@ -142,7 +143,12 @@ def given_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    trainer = prepare(args, given_options(parser, args))
+    from lisan_deploy.training.train import RunExists, SeedOfGroup, TotalBelowTrained
+
+    with flag_hints({RunExists: lambda exc: f"{exc}: lisan-train --resume {exc.folder}",
+                     SeedOfGroup: lambda exc: f"{exc}: lisan-train --resume {exc.group}",
+                     TotalBelowTrained: lambda exc: f"{exc} (--steps {exc.reached} or more)"}):
+        trainer = prepare(args, given_options(parser, args))
     if args.resume and trainer.trained_steps >= trainer.run.loop.total_steps:
         print(f"{args.resume} is complete: it has trained all {trainer.run.loop.total_steps} steps; nothing to "
               "resume (give --steps with a larger total to train it further)", file=sys.stderr)

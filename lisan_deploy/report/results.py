@@ -142,6 +142,10 @@ def read_group(group_dir: Path, finished_only: bool = False) -> tuple[list[Group
     return ([group] if group.curves else []), missing
 
 
+class NoSweep(LisanError):
+    """The folder holds neither a sweep nor a seed group."""
+
+
 def read_sweep(sweep_dir: str | Path, finished_only: bool = False) -> tuple[list[Group], list[str]]:
     """The sweep's groups (in the grid's order) and the trials left out: those with no evaluation yet,
     and with `finished_only` those not finished. A `lisan-train --seeds` group folder (group.json) reads as
@@ -158,8 +162,8 @@ def read_sweep(sweep_dir: str | Path, finished_only: bool = False) -> tuple[list
         sweep = json.loads(path.read_text())
         trials = sweep["trials"] if sweep.get("format") == "lisan-sweep" else None
     except FileNotFoundError:
-        raise LisanError(f"{sweep_dir} holds no sweep (no sweep.json) and no seed group (no group.json): run "
-                         "lisan-sweep, or lisan-train --seeds, there first") from None
+        raise NoSweep(f"{sweep_dir} holds no sweep (no sweep.json) and no seed group (no group.json): run a sweep "
+                      "there first (lisan-sweep), or train a seed group there") from None
     except (ValueError, KeyError, TypeError):
         trials = None
     if trials is None:
