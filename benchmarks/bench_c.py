@@ -30,16 +30,16 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from lisan_deploy.cli import count  # noqa: E402
-from lisan_deploy.rollout import rollout_observations  # noqa: E402
-from lisan_deploy.runtime import Engine  # noqa: E402
-from lisan_deploy.runtime.c_backend import CFLAGS, HOST_FLAGS, CBackend, find_compiler  # noqa: E402
-from lisan_deploy.runtime.c_codegen import generate_c  # noqa: E402
-from lisan_deploy.exporters import build_netlist, spec_from_actor  # noqa: E402
-from lisan_deploy.training import load_actor  # noqa: E402
-from lisan_deploy.training.evaluate import torch_policy  # noqa: E402
-from bench_engine import time_per_call  # noqa: E402  (median over repeats of the mean time per call)
-from report import add_json_flag, print_report  # noqa: E402
+from lisan_deploy.cli import count
+from lisan_deploy.rollout import rollout_observations
+from lisan_deploy.runtime import Engine
+from lisan_deploy.runtime.c_backend import CFLAGS, HOST_FLAGS, CBackend, find_compiler
+from lisan_deploy.runtime.c_codegen import generate_c
+from lisan_deploy.exporters import build_netlist, spec_from_actor
+from lisan_deploy.training import load_actor
+from lisan_deploy.training.evaluate import torch_policy
+from bench_engine import time_per_call
+from report import add_json_flag, print_report
 
 ROOT = Path(__file__).resolve().parents[1]
 ACTORS = {"lisan": ROOT / "examples/hopper-lisan/actor.pt", "popsan": ROOT / "examples/hopper-popsan/actor.pt"}
@@ -77,7 +77,8 @@ def c_alone_ns(netlist, chash, obs: np.ndarray, repeats: int) -> list[float]:
         (d / "lisan_actor.h").write_text(code.header)
         (d / "main.c").write_text(HARNESS)
         obs.astype(np.float32).tofile(d / "obs.bin")
-        subprocess.run([find_compiler(), *[f for f in CFLAGS if f not in ("-pedantic", "-Werror")], *HOST_FLAGS, "-o", str(d / "bench"),
+        subprocess.run([find_compiler(), *[f for f in CFLAGS if f not in ("-pedantic", "-Werror")], *HOST_FLAGS, "-o",
+                        str(d / "bench"),
                         str(d / "main.c"), str(d / "lisan_actor.c")], check=True)
         out = subprocess.run([str(d / "bench"), str(d / "obs.bin"), str(len(obs)), str(repeats)],
                              capture_output=True, text=True, check=True).stdout
@@ -130,7 +131,8 @@ def main(argv=None) -> int:
                "c_ctypes": time_per_call(c_call, obs32, args.repeats),
                "c_alone": statistics.median(ns * 1e-9 for ns in c_alone_ns(net, chash, obs, args.repeats))}
         rows.append({"preset": preset, "us_per_action": {k: 1e6 * v for k, v in med.items()},
-                     "c_alone_vs_torch": med["torch"] / med["c_alone"], "c_ctypes_vs_torch": med["torch"] / med["c_ctypes"],
+                     "c_alone_vs_torch": med["torch"] / med["c_alone"],
+                     "c_ctypes_vs_torch": med["torch"] / med["c_ctypes"],
                      "synops_per_action": synops})
         lines.append(f"{preset:<8}{1e6 * med['torch']:>10.1f}{1e6 * med['numpy']:>10.1f}{1e6 * med['c_ctypes']:>13.1f}"
                      f"{1e6 * med['c_alone']:>12.1f}{med['torch'] / med['c_alone']:>17.1f}x{synops:>15.0f}")

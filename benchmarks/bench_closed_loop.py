@@ -123,11 +123,13 @@ def main() -> None:
     print(f"{n} Hopper-v5 steps, medians of {args.repeats} (ms per step)")
     print(f"{'loop':<12}{'wall':>9}{'env.step':>10}{'actor':>9}{'rest (log)':>12}")
     for k, (wall, t_env, t_pol) in med.items():
-        print(f"{k:<12}{1e3 * wall / n:>9.3f}{1e3 * t_env / n:>10.3f}{1e3 * t_pol / n:>9.3f}{1e3 * (wall - t_env - t_pol) / n:>12.3f}")
+        print(f"{k:<12}{1e3 * wall / n:>9.3f}{1e3 * t_env / n:>10.3f}{1e3 * t_pol / n:>9.3f}"
+              f"{1e3 * (wall - t_env - t_pol) / n:>12.3f}")
     speed = med["torch"][2] / med["engine"][2]
     log_cost = (med["engine+log"][0] - med["engine"][0]) / n
     print(f"engine vs float torch actor per action (batch 1): {speed:.1f}x faster")
-    print(f"logging adds {1e3 * log_cost:.3f} ms per step; the simulation costs {1e3 * med['engine'][1] / n:.3f} ms per step")
+    print(f"logging adds {1e3 * log_cost:.3f} ms per step; "
+          f"the simulation costs {1e3 * med['engine'][1] / n:.3f} ms per step")
 
 
 if __name__ == "__main__":

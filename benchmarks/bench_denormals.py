@@ -27,10 +27,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from lisan_deploy.cli import count  # noqa: E402
-from report import add_json_flag, print_report  # noqa: E402
-from lisan_deploy.training.denormals import flushed_denormals  # noqa: E402
-from lisan_deploy.training.train import resume_run  # noqa: E402
+from lisan_deploy.cli import count
+from report import add_json_flag, print_report
+from lisan_deploy.training.denormals import flushed_denormals
+from lisan_deploy.training.train import resume_run
 
 SMALLEST_NORMAL = 2.0 ** -126
 

@@ -72,7 +72,8 @@ def main() -> None:
             t.setdefault("engine", []).append(time_per_call(engine.act, obs, args.repeats))
             t.setdefault("engine_by_layer", []).append(time_per_call(by_layer.act, obs, args.repeats))
         ms = {k: min(v) * 1e3 for k, v in t.items()}
-        rows.append({"preset": preset, "native_recurrence": native() is not None, **{f"{k}_ms": v for k, v in ms.items()},
+        rows.append({"preset": preset, "native_recurrence": native() is not None,
+                     **{f"{k}_ms": v for k, v in ms.items()},
                      "speedup_vs_torch_native": ms["torch_native"] / ms["engine"],
                      "speedup_vs_torch_python": ms["torch_python"] / ms["engine"]})
     if args.json:

@@ -28,14 +28,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from bench_training import env_sizes, filled_buffer  # noqa: E402
-from lisan_deploy.cli import count  # noqa: E402
-from lisan_deploy.config import preset_config  # noqa: E402
-from report import add_json_flag, print_report  # noqa: E402
-from lisan_deploy.training.actor import build_actor  # noqa: E402
-from lisan_deploy.training.bit_true import fixed_point_config  # noqa: E402
-from lisan_deploy.training.finetune import distill_update, teacher_of  # noqa: E402
-from lisan_deploy.training.td3 import TD3Agent, TD3Config  # noqa: E402
+from bench_training import env_sizes, filled_buffer
+from lisan_deploy.cli import count
+from lisan_deploy.config import preset_config
+from report import add_json_flag, print_report
+from lisan_deploy.training.actor import build_actor
+from lisan_deploy.training.bit_true import fixed_point_config
+from lisan_deploy.training.finetune import distill_update, teacher_of
+from lisan_deploy.training.td3 import TD3Agent, TD3Config
 
 VARIANTS = ("float TD3", "bit-true TD3", "bit-true distill")
 
@@ -78,7 +78,8 @@ def main(argv=None) -> int:
             for _ in range(args.updates):
                 step()
             times[key].append((time.perf_counter() - t0) / args.updates)
-    lines = [f"# {sizes[3]}, batch {args.batch}, {args.threads} thread(s), median of {args.repeats} x {args.updates} updates",
+    lines = [f"# {sizes[3]}, batch {args.batch}, {args.threads} thread(s), "
+             f"median of {args.repeats} x {args.updates} updates",
              f"{'preset':<10}{'variant':<20}{'ms/update':>10}{'vs float TD3':>14}"]
     results = {"threads": args.threads, "batch": args.batch, "rows": []}
     for preset in args.presets:

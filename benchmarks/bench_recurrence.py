@@ -18,16 +18,17 @@ import argparse
 import statistics
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from lisan_deploy.cli import count  # noqa: E402
-from report import add_json_flag, print_report  # noqa: E402
-from lisan_deploy.training.native import native_recurrence  # noqa: E402
-from lisan_deploy.training.neurons import NeuronParams, recurrence_backward_python, run_dynamics_python  # noqa: E402
+from lisan_deploy.cli import count
+from report import add_json_flag, print_report
+from lisan_deploy.training.native import native_recurrence
+from lisan_deploy.training.neurons import NeuronParams, recurrence_backward_python, run_dynamics_python
 
 HIDDEN = NeuronParams(0.5, 0.5, 0.5, 0.5, "hard")
 CASES = {  # name -> (neurons, params, lateral)
@@ -53,7 +54,8 @@ def variants(module, p: NeuronParams):
         return module.forward(ff, lat, p.current_decay, p.voltage_decay, p.threshold, hard)
 
     def backward(g, s, v, lat):
-        return module.backward(g, s, v, lat, p.current_decay, p.voltage_decay, p.threshold, p.window, hard, p.surrogate.code)
+        return module.backward(g, s, v, lat, p.current_decay, p.voltage_decay, p.threshold, p.window, hard,
+                               p.surrogate.code)
 
     return forward, backward
 
@@ -122,8 +124,8 @@ def run(args) -> dict:
         grad = torch.randn(5, args.batch, n, generator=gen)
         spikes, volts = run_dynamics_python(ff, lat, p)
         ref_grads = recurrence_backward_python(grad, spikes, volts, lat, p)
-        fns = {"python": (lambda: run_dynamics_python(ff, lat, p),
-                          lambda: recurrence_backward_python(grad, spikes, volts, lat, p))}
+        fns = {"python": (partial(run_dynamics_python, ff, lat, p),
+                          partial(recurrence_backward_python, grad, spikes, volts, lat, p))}
         for name, module in modules.items():
             fwd, bwd = variants(module, p)
             s, v = fwd(ff, lat)
@@ -132,7 +134,7 @@ def run(args) -> dict:
                 raise SystemExit(f"bench_recurrence: {name} forward differs from the PyTorch loops ({case})")
             if not torch.allclose(gf, ref_grads[0], rtol=1e-5, atol=1e-6):
                 raise SystemExit(f"bench_recurrence: {name} backward differs from the PyTorch loops ({case})")
-            fns[name] = (lambda fwd=fwd: fwd(ff, lat), lambda bwd=bwd: bwd(grad, spikes, volts, lat))
+            fns[name] = (partial(fwd, ff, lat), partial(bwd, grad, spikes, volts, lat))
         timed = {f"{name} {d}": fn for name, pair in fns.items() for d, fn in zip(("forward", "backward"), pair)}
         for fn in timed.values():  # warm-up
             for _ in range(10):

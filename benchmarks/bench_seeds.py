@@ -29,16 +29,16 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from lisan_deploy.cli import count  # noqa: E402
-from lisan_deploy.config import preset_config  # noqa: E402
-from report import add_json_flag, print_report  # noqa: E402
-from lisan_deploy.training.actor import build_actor  # noqa: E402
-from lisan_deploy.training.buffer import ReplayBuffer  # noqa: E402
-from lisan_deploy.training.critic import TwinCritic  # noqa: E402
-from lisan_deploy.training.ensemble import EnsembleActor, EnsembleCritic  # noqa: E402
-from lisan_deploy.training.ensemble_td3 import EnsembleTD3Agent  # noqa: E402
-from lisan_deploy.training.group import stack_batches  # noqa: E402
-from lisan_deploy.training.td3 import TD3Agent, TD3Config  # noqa: E402
+from lisan_deploy.cli import count
+from lisan_deploy.config import preset_config
+from report import add_json_flag, print_report
+from lisan_deploy.training.actor import build_actor
+from lisan_deploy.training.buffer import ReplayBuffer
+from lisan_deploy.training.critic import TwinCritic
+from lisan_deploy.training.ensemble import EnsembleActor, EnsembleCritic
+from lisan_deploy.training.ensemble_td3 import EnsembleTD3Agent
+from lisan_deploy.training.group import stack_batches
+from lisan_deploy.training.td3 import TD3Agent, TD3Config
 
 OBS, ACT, BATCH = 11, 3, 100  # Hopper-v5
 
@@ -147,7 +147,8 @@ def main(argv=None) -> int:
             lines.append(f"{'':<{len(preset) + 3}}{name:<20} {m:>10.1f} {m / base:>14.2f}x")
     mem = buffer_memory()
     results["buffers"] = mem
-    lines.append(f"\nreplay buffers: {mem['members']} x {mem['capacity']:,} transitions of {mem['bytes_per_transition']} "
+    lines.append(f"\nreplay buffers: {mem['members']} x {mem['capacity']:,} transitions of "
+                 f"{mem['bytes_per_transition']} "
                  f"bytes (Hopper): {mem['computed_gib']:.2f} GiB computed, {mem['measured_gib']:.2f} GiB "
                  "allocated (tracemalloc)")
     print_report("\n".join(lines), results, args.json)

@@ -30,14 +30,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from lisan_deploy.cli import count  # noqa: E402
-from lisan_deploy.config import preset_config  # noqa: E402
-from report import add_json_flag, print_report  # noqa: E402
-from lisan_deploy.training.actor import build_actor  # noqa: E402
-from lisan_deploy.training.buffer import ReplayBuffer  # noqa: E402
-from lisan_deploy.training.native import native_recurrence  # noqa: E402
-from lisan_deploy.training.reference import ReferenceActor  # noqa: E402
-from lisan_deploy.training.td3 import TD3Agent, TD3Config  # noqa: E402
+from lisan_deploy.cli import count
+from lisan_deploy.config import preset_config
+from report import add_json_flag, print_report
+from lisan_deploy.training.actor import build_actor
+from lisan_deploy.training.buffer import ReplayBuffer
+from lisan_deploy.training.native import native_recurrence
+from lisan_deploy.training.reference import ReferenceActor
+from lisan_deploy.training.td3 import TD3Agent, TD3Config
 
 PRESETS = ("dan", "popsan", "popsan-sr", "popsan-li", "lisan")
 REFERENCE = "popsan (reference)"

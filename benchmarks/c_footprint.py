@@ -20,11 +20,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from lisan_deploy.exporters import build_netlist, spec_from_actor  # noqa: E402
-from lisan_deploy.provenance import versions_line  # noqa: E402
-from lisan_deploy.runtime.c_backend import CFLAGS  # noqa: E402
-from lisan_deploy.runtime.c_codegen import generate_c  # noqa: E402
-from lisan_deploy.training import checkpoint_fixed_point, load_actor  # noqa: E402
+from lisan_deploy.exporters import build_netlist, spec_from_actor
+from lisan_deploy.provenance import versions_line
+from lisan_deploy.runtime.c_backend import CFLAGS
+from lisan_deploy.runtime.c_codegen import generate_c
+from lisan_deploy.training import checkpoint_fixed_point, load_actor
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ["hopper-lisan", "hopper-lisan-int8", "hopper-lisan-int4", "hopper-popsan", "popsan-halfcheetah-int8"]

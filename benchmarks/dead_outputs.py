@@ -29,10 +29,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from lisan_deploy.atomic import make_folder, write_text_atomic  # noqa: E402
-from lisan_deploy.cli import count, parse_seeds, run_main  # noqa: E402
-from lisan_deploy.errors import LisanError  # noqa: E402
-from report import add_json_flag, print_report  # noqa: E402
+from lisan_deploy.atomic import make_folder, write_text_atomic
+from lisan_deploy.cli import count, parse_seeds, run_main
+from lisan_deploy.errors import LisanError
+from report import add_json_flag, print_report
 
 BENCH_FILE = "bench.json"
 DIAGNOSTICS = "diagnostics.csv"
@@ -167,7 +167,8 @@ def report(out_dir: Path, seeds: list[int], checks: list[int], flags: list[str])
 # The panels of --plot: (title, y label, [(diagnostics column, line style label)], log scale).
 PANELS = [
     ("output neurons that carry no state", "share of output neurons",
-     [("out_constant", "same spike count for every state"), ("out_dead_neurons", "silent or firing at every step")], False),
+     [("out_constant", "same spike count for every state"), ("out_dead_neurons", "silent or firing at every step")],
+     False),
     ("surrogate mass", "share of voltages in |V - Vth| < w",
      [("l3_in_window", "output layer"), ("l2_in_window", "hidden 2"), ("l1_in_window", "hidden 1")], False),
     ("output layer voltage", "V (threshold 0.5)", [("out_v_mean", "mean"), ("out_v_std", "std")], False),

@@ -38,7 +38,8 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="the float actor: a lisan-deploy actor checkpoint")
-    src.add_argument("--popsan", help="the float actor: a folder with PopSAN's actor_state_dict.pt and obs_normalization.json")
+    src.add_argument("--popsan",
+                     help="the float actor: a folder with PopSAN's actor_state_dict.pt and obs_normalization.json")
     p.add_argument("--bits", type=int, nargs="*", default=[8, 6, 4], help="post-training export widths to measure")
     p.add_argument("--fine-tuned", nargs="*", default=[], help="fixed-point checkpoints fine-tuned from this actor")
     p.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (seeds S..S+N-1)")

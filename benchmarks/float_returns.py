@@ -21,11 +21,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from lisan_deploy.config import CODINGS  # noqa: E402
-from lisan_deploy.rollout import episode_returns  # noqa: E402
-from lisan_deploy.training.actor import build_actor  # noqa: E402
-from lisan_deploy.training.checkpoint import load_actor  # noqa: E402
-from lisan_deploy.training.evaluate import torch_policy  # noqa: E402
+from lisan_deploy.config import CODINGS
+from lisan_deploy.rollout import episode_returns
+from lisan_deploy.training.actor import build_actor
+from lisan_deploy.training.checkpoint import load_actor
+from lisan_deploy.training.evaluate import torch_policy
 
 
 def main(argv=None) -> int:

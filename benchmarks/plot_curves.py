@@ -17,7 +17,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from lisan_deploy.plotting import pyplot, save_figure  # noqa: E402
+from lisan_deploy.plotting import pyplot, save_figure
 
 
 def read_curve(path: Path, until: int | None) -> dict[str, np.ndarray]:

@@ -58,7 +58,8 @@ def main() -> int:
                 if name.startswith("layers.") and name.endswith("weight"):
                     w.add_(torch.randn(w.shape, generator=g) * w.abs().max() * rel)
             tr = noisy.trace(obs)
-            agree = " / ".join(f"{100 * float((a == b).float().mean()):.2f}" for a, b in zip(ref["spikes"], tr["spikes"]))
+            agree = " / ".join(f"{100 * float((a == b).float().mean()):.2f}"
+                               for a, b in zip(ref["spikes"], tr["spikes"]))
             print(f"{rel:>20.4f}  {agree}")
             if args.returns:
                 from lisan_deploy.rollout import episode_returns

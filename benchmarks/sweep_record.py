@@ -18,9 +18,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
-from lisan_deploy.atomic import write_bytes_atomic  # noqa: E402
-from lisan_deploy.cli import run_main  # noqa: E402
-from lisan_deploy.errors import LisanError  # noqa: E402
+from lisan_deploy.atomic import write_bytes_atomic
+from lisan_deploy.cli import run_main
+from lisan_deploy.errors import LisanError
 
 TRIAL_FILES = ("run.json", "status.json", "curve.csv")
 MARKER = ".lisan-sweep-record"

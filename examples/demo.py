@@ -40,7 +40,8 @@ def main() -> int:
     p.add_argument("--hidden", type=int, nargs="+", default=None, help="hidden sizes when training (default 256 256)")
     p.add_argument("--episodes", type=int, default=20, help="seeded closed-loop episodes")
     p.add_argument("--max-steps", type=int, default=1000, help="step cap per episode")
-    p.add_argument("--checkpoint", default=None, help="use this actor checkpoint instead of the shipped one ('' trains one, even if one is shipped)")
+    p.add_argument("--checkpoint", default=None,
+                   help="use this actor checkpoint instead of the shipped one ('' trains one, even if one is shipped)")
     p.add_argument("--float", dest="float_ckpt", default=None,
                    help="the float actor to compare with (default: the shipped float actor for the shipped int8 actor, "
                         "else the checkpoint itself)")

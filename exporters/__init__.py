@@ -7,7 +7,8 @@ actor. The Python API (docs/python-api.md), gathered here from the packages that
 
 from lisan_deploy.lazy import lazy_api
 
-_API = {"spec_from_actor": "lisan_deploy.training.actor_spec", "mlp_spec_from_actor": "lisan_deploy.training.actor_spec",
+_API = {"spec_from_actor": "lisan_deploy.training.actor_spec",
+        "mlp_spec_from_actor": "lisan_deploy.training.actor_spec",
         "build_netlist": "lisan_deploy.netlist", "build_float_onnx": ".onnx_float", "build_integer_onnx": ".onnx_int",
         "quantize_actor": "lisan_deploy.fixedpoint.quantize"}
 __all__ = list(_API)

@@ -199,7 +199,8 @@ def load_observations(path: str | Path, obs_dim: int):
     except (ValueError, EOFError, OSError):  # not .npy, truncated, or holding Python objects
         raise LisanError(f"{path}: not a numpy .npy array of observations") from None
     if not isinstance(obs, np.ndarray) or obs.dtype.kind not in "fiu":
-        raise LisanError(f"{path}: expected a numeric .npy array (N, {obs_dim}), not {getattr(obs, 'dtype', type(obs))}")
+        raise LisanError(f"{path}: expected a numeric .npy array (N, {obs_dim}), "
+                         f"not {getattr(obs, 'dtype', type(obs))}")
     if obs.ndim != 2 or obs.shape[0] < 1 or obs.shape[1] != obs_dim:
         raise LisanError(f"{path}: expected observations of shape (N >= 1, {obs_dim}), found {list(obs.shape)}")
     if not np.isfinite(obs).all():
@@ -232,7 +233,8 @@ def summary_table(netlist, content_hash: str) -> str:
     model, SNN against the dense ANN; spike agreement with the trained actor; the bound analysis."""
     s = netlist.stats
     lines = [f"netlist {content_hash[:19]}  {netlist.provenance['preset']} on {netlist.provenance['env_id']}, "
-             f"{netlist.weight_bits}-bit weights, T={netlist.timesteps}, calibrated on {s['calibration']['inferences']} "
+             f"{netlist.weight_bits}-bit weights, T={netlist.timesteps}, "
+             f"calibrated on {s['calibration']['inferences']} "
              f"observations ({s['calibration']['source']})",
              f"{'stage':<18}{'neurons':>8}{'synapses':>10}{'bits':>6}{'spikes/inf':>12}{'SynOps/inf':>12}{'MACs/inf':>10}"]
     for r in s["stages"]:

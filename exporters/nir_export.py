@@ -59,7 +59,8 @@ def nir_graph(actor, dt: float = DT):
         raise LisanError(f"a {cfg.preset} actor has no spiking layers to export to NIR")
     lateral = cfg.lateral.connects
     if cfg.coding is not Coding.POP_DET:
-        raise LisanError(f"coding {cfg.coding.value!r}: the NIR export carries the deterministic encoder (pop-det) only")
+        raise LisanError(f"coding {cfg.coding.value!r}: "
+                         "the NIR export carries the deterministic encoder (pop-det) only")
     if not (cfg.current_decay < 1 and cfg.voltage_decay < 1):
         raise LisanError("decays of 1 have no continuous-time time constant")
     f32 = lambda t: np.asarray(t.detach().cpu().numpy(), np.float32)  # noqa: E731
@@ -68,7 +69,7 @@ def nir_graph(actor, dt: float = DT):
     a, beta = cfg.current_decay, cfg.voltage_decay
     for i, layer in enumerate(actor.layers):
         n = layer.ff.weight.shape[0]
-        full = lambda v: np.full(n, v, np.float32)  # noqa: E731
+        full = lambda v, n=n: np.full(n, v, np.float32)  # noqa: E731
         nodes[f"affine{i}"] = nir.Affine(weight=f32(layer.ff.weight), bias=f32(layer.ff.bias))
         membrane = dict(tau_mem=full(dt / (1 - beta)), r=full(1 / (1 - beta)), v_leak=full(0.0),
                         v_threshold=full(cfg.threshold), v_reset=full(0.0))
@@ -88,7 +89,8 @@ def nir_graph(actor, dt: float = DT):
     edges.append((prev, "output"))
     norm = actor.obs_norm
     metadata = {
-        "producer": f"lisan-deploy {__version__}", "layout": LATERAL_LAYOUT if lateral else LAYOUT, "dt": dt, "timesteps": cfg.timesteps,
+        "producer": f"lisan-deploy {__version__}", "layout": LATERAL_LAYOUT if lateral else LAYOUT, "dt": dt,
+        "timesteps": cfg.timesteps,
         "reset": cfg.reset.value, "preset": cfg.preset, "config": repr(cfg.to_dict()),
         "obs_norm": bool(cfg.obs_norm), "obs_mean": norm.mean.numpy(), "obs_var": norm.var.numpy(),
         "obs_clip": cfg.obs_clip,

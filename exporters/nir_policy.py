@@ -45,7 +45,8 @@ class NirPolicy:
             import norse.torch as nt
             from norse.torch.functional.reset import reset_subtract, reset_value
 
-            self.net = nt.from_nir(graph, dt=float(meta["dt"]), reset_method=reset_subtract if self.soft else reset_value)
+            self.net = nt.from_nir(graph, dt=float(meta["dt"]),
+                                   reset_method=reset_subtract if self.soft else reset_value)
         elif simulator == "snntorch":
             if meta["layout"] == LATERAL_LAYOUT:
                 raise LisanError("the lateral layout relies on a one-step delay of its back edges, verified in "

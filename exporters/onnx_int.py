@@ -45,7 +45,8 @@ def build_integer_onnx(netlist: Netlist, debug_outputs: bool = True) -> onnx.Mod
     g.output(action, "action", FLOAT, ["batch", dec.act_dim])
     g.output(y, "action_int", INT32, ["batch", dec.act_dim])
     if debug_outputs:
-        debug += [(counts, "counts", INT32, ["batch", dec.act_dim * dec.pop]), (p, "pre_activation", INT32, ["batch", dec.act_dim])]
+        debug += [(counts, "counts", INT32, ["batch", dec.act_dim * dec.pop]),
+                  (p, "pre_activation", INT32, ["batch", dec.act_dim])]
         for value, name, et, shape in debug:
             g.output(value, name, et, shape)
     meta = {"netlist_content_hash": netlist.to_dict()["content_hash"], "format": "lisan-integer-onnx"}
@@ -74,7 +75,8 @@ def _times_pow2(g: GraphBuilder, x: str, shift: int) -> str:
 def _encoder(g: GraphBuilder, e, q: str, debug: Debug) -> list[str]:
     """The encoder's output at each timestep: A = TABLE[min((|q - M| S + 2^(R-1)) / 2^R, L - 1)] itself
     (pop), or integrate-and-fire spikes (pop-det: u += A; e = [u > THETA]; u -= THETA e)."""
-    d = g.op("Abs", g.op("Sub", g.op("Unsqueeze", q, g.const(np.array([2], np.int64))), g.const(e.centers, "enc_centers")))
+    d = g.op("Abs", g.op("Sub", g.op("Unsqueeze", q, g.const(np.array([2], np.int64))),
+                         g.const(e.centers, "enc_centers")))
     j = _rounded_shift(g, d, g.const(e.inv_width, "enc_inv_width"), e.index_shift)
     j = g.op("Min", j, g.const(_i32(e.table.size - 1)))
     a = g.op("Gather", g.const(e.table, "enc_table"), j, axis=0)
@@ -176,5 +178,6 @@ def _decoder(g: GraphBuilder, dec, inputs: list[str]) -> tuple[str, str, str, st
     L = dec.half_table
     i = g.op("Add", g.op("Clip", i, g.const(_i32(-L)), g.const(_i32(L))), g.const(_i32(L)))
     y = g.op("Gather", g.const(dec.table, "dec_tanh_table"), i, axis=0)
-    action = g.op("Mul", g.op("Cast", y, to=FLOAT), g.const(np.array(dec.act_limit / (1 << ACTION_FRAC_BITS), np.float32)))
+    action = g.op("Mul", g.op("Cast", y, to=FLOAT),
+                  g.const(np.array(dec.act_limit / (1 << ACTION_FRAC_BITS), np.float32)))
     return counts, p, y, action

@@ -21,7 +21,8 @@ def check_onnx_sizes(path: Path, session, netlist) -> None:
     """The ONNX model's input and output sizes (where static) against the netlist's, in one line."""
     inputs = {i.name: i.shape for i in session.get_inputs()}
     outputs = {o.name: o.shape for o in session.get_outputs()}
-    want = {"obs": (inputs.get("obs"), [None, netlist.obs_dim]), "action": (outputs.get("action"), [None, netlist.act_dim])}
+    want = {"obs": (inputs.get("obs"), [None, netlist.obs_dim]),
+            "action": (outputs.get("action"), [None, netlist.act_dim])}
     for i, layer in enumerate(netlist.layers):
         want[f"spikes_{i}"] = (outputs.get(f"spikes_{i}"), [netlist.timesteps, None, layer.size])
     for name, (shape, expected) in want.items():
@@ -68,7 +69,8 @@ class FloatReference:
             try:
                 self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
             except Exception as exc:
-                raise LisanError(f"{path}: not a loadable ONNX model ({shorten(str(exc).splitlines()[0], 100)})") from None
+                raise LisanError(f"{path}: not a loadable ONNX model "
+                                 f"({shorten(str(exc).splitlines()[0], 100)})") from None
             names = {o.name for o in self.session.get_outputs()}
             self.outputs = ["action", *[f"spikes_{i}" for i in range(len(netlist.layers))]]
             if not set(self.outputs) <= names:
@@ -101,7 +103,8 @@ class FloatReference:
             sizes = [layer.size for layer in netlist.layers]
             if (cfg.obs_dim, cfg.act_dim, list(cfg.spiking_sizes), cfg.timesteps) != (
                     netlist.obs_dim, netlist.act_dim, sizes, netlist.timesteps):
-                raise LisanError(f"{path} does not match the log's netlist (sizes {cfg.obs_dim}->{list(cfg.spiking_sizes)}"
+                raise LisanError(f"{path} does not match the log's netlist "
+                                 f"(sizes {cfg.obs_dim}->{list(cfg.spiking_sizes)}"
                                  f"->{cfg.act_dim}, T={cfg.timesteps}; netlist {netlist.obs_dim}->{sizes}->"
                                  f"{netlist.act_dim}, T={netlist.timesteps})")
         self.netlist = netlist
@@ -222,7 +225,8 @@ def plot_report(report: dict, log, path: str, reference: "FloatReference", min_a
     ax4.legend(fontsize=7, loc="lower right")
     title = f"lisan-verify: {Path(str(log.path)).name} ({report['steps']} steps) against {against}"
     if closed_loop:  # --closed-loop: the returns of both sides on the log's seeds
-        title += (f"\nclosed loop over {closed_loop['episodes']} seeds: fixed point {closed_loop['deployed_mean']:.1f}, "
+        title += (f"\nclosed loop over {closed_loop['episodes']} seeds: "
+                  f"fixed point {closed_loop['deployed_mean']:.1f}, "
                   f"reference {closed_loop['reference_mean']:.1f} ({100 * closed_loop['ratio']:.1f} %), catastrophic "
                   f"episodes {closed_loop['deployed_catastrophes']} vs {closed_loop['reference_catastrophes']}")
     fig.suptitle(title, fontsize=10)
@@ -293,7 +297,8 @@ def threshold_failures(out: dict, min_spike_agreement: float | None = None,
     failures = []
     worst = min(out["layers"], key=lambda r: r["agreement"])
     if min_spike_agreement is not None and worst["agreement"] < min_spike_agreement:
-        failures.append(f"spike agreement of {worst['layer']} {worst['agreement']:.4f} ({100 * worst['agreement']:.2f} %) "
+        failures.append(f"spike agreement of {worst['layer']} {worst['agreement']:.4f} "
+                        f"({100 * worst['agreement']:.2f} %) "
                         f"< {min_spike_agreement:g} ({100 * min_spike_agreement:g} %)")
     if max_action_error is not None and out["action_error_mean"] > max_action_error:
         failures.append(f"mean action error {out['action_error_mean']:.4f} > {max_action_error}")

@@ -29,5 +29,6 @@ def decode_array(d: dict, where: str = "array") -> np.ndarray:
         raise ValueError(f"{where}: malformed array ({exc})") from None
     expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
     if len(raw) != expected:
-        raise ValueError(f"{where}: {len(raw)} bytes of data for shape {list(shape)} {dtype.name} ({expected} expected)")
+        raise ValueError(f"{where}: {len(raw)} bytes of data for shape {list(shape)} {dtype.name} "
+                         f"({expected} expected)")
     return np.frombuffer(raw, dtype=dtype).reshape(shape).astype(dtype.newbyteorder("="))

@@ -271,7 +271,8 @@ class TD3Config:
 
     def __post_init__(self) -> None:
         check_config("TD3 configuration", [
-            (all(math.isfinite(x) and x > 0 for x in (self.actor_lr, self.critic_lr)), "learning rates must be positive"),
+            (all(math.isfinite(x) and x > 0 for x in (self.actor_lr, self.critic_lr)),
+             "learning rates must be positive"),
             (self.batch_size >= 1 and self.buffer_size >= self.batch_size,
              "batch_size must be at least 1 and buffer_size at least batch_size"),
             (0 <= self.gamma <= 1, "gamma must lie in [0, 1]"),

@@ -39,7 +39,8 @@ def file_kind(path: str | Path, head: bytes | None = None) -> str:
             return kind
     if Path(path).suffix.lower() == ".onnx":
         return "onnx"
-    if head[:1] == b"\x80" and len(head) > 1 and 2 <= head[1] <= 5:  # a pickle's PROTO opcode (torch's legacy format too)
+    # a pickle's PROTO opcode (torch's legacy format too)
+    if head[:1] == b"\x80" and len(head) > 1 and 2 <= head[1] <= 5:
         return "pickle"
     try:
         head.decode("utf-8")

@@ -164,7 +164,8 @@ def check_consistency(n: Netlist) -> None:
     """Every semantic check (`semantic_problems`); the first problem is raised, with how many others."""
     problems = semantic_problems(n)
     if problems:
-        more = f" (and {len(problems) - 1} more problem(s): lisan-netlist check lists them)" if len(problems) > 1 else ""
+        more = (f" (and {len(problems) - 1} more problem(s): lisan-netlist check lists them)"
+                if len(problems) > 1 else "")
         raise ValueError(problems[0] + more)
 
 
@@ -258,7 +259,8 @@ def schema_problems(doc, limit: int = 20) -> list[str]:
     import jsonschema
 
     errors = sorted(jsonschema.Draft202012Validator(schema()).iter_errors(doc), key=lambda e: list(e.absolute_path))
-    out = [f"fails its schema at {'/'.join(str(p) for p in e.absolute_path) or '(top level)'}: {shorten(e.message, 160)}"
+    out = [f"fails its schema at {'/'.join(str(p) for p in e.absolute_path) or '(top level)'}: "
+           f"{shorten(e.message, 160)}"
            for e in errors[:limit]]
     if len(errors) > limit:
         out.append(f"... and {len(errors) - limit} more schema violation(s)")
@@ -319,7 +321,8 @@ def not_a_netlist(path: Path, head: bytes) -> str | None:
         return (f"{path} is {describe(kind)}, not a netlist: lisan-export {path} --int8 writes the netlist of a "
                 "spiking actor's checkpoint")
     if kind in ("binary", "empty"):
-        return f"{path}: not a JSON document ({describe(kind)}; a netlist is the JSON file that lisan-export --int8 writes)"
+        return (f"{path}: not a JSON document ({describe(kind)}; "
+                "a netlist is the JSON file that lisan-export --int8 writes)")
     return f"{path} is {describe(kind)}, not a netlist (the JSON file that lisan-export --int8 writes)"
 
 

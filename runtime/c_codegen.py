@@ -4,7 +4,8 @@ The generated code computes the equations of docs/fixed-point.md literally, time
 through all layers (so the state is one row per layer, no heap):
 
     q      = round_half_even(clip(float32(float32(x g) + h)))     the only float stage before the action
-    A      = TABLE[min((|q - M| S + 2^(R-1)) >> R, L - 1)]          encoder; pop-det: u += A, e = [u > THETA], u -= THETA e
+    A      = TABLE[min((|q - M| S + 2^(R-1)) >> R, L - 1)]          encoder;
+                                                                     pop-det: u += A, e = [u > THETA], u -= THETA e
     ff     = div_trunc(W x(t) 2^K, 2^s) + b                          event-driven over the active inputs
     c      = sat(div_trunc(c D_a, 4096) + ff)
     v      = sat(r + c + W_N o(t-1) 2^K),  r = div_trunc(v D_b, 4096) (1 - o(t-1)) | ... - R o(t-1)
@@ -148,7 +149,8 @@ def _prologue(hash_hex: str, header_name: str) -> str:
             "#ifdef __clang__\n#pragma STDC FP_CONTRACT OFF\n#endif\n\n"
             f'const char lisan_netlist_sha256[65] = "{hash_hex}";\n\n'
             f"#define STATE_MAX {STATE_MAX}\n"
-            "static int32_t sat(int32_t x) { return x > STATE_MAX ? STATE_MAX : (x < -STATE_MAX ? -STATE_MAX : x); }\n\n"
+            "static int32_t sat(int32_t x) "
+            "{ return x > STATE_MAX ? STATE_MAX : (x < -STATE_MAX ? -STATE_MAX : x); }\n\n"
             # round half to even without libm; |t| is at most q_max after the clip
             "static int32_t round_half_even(float t) {\n"
             "    int32_t i = (int32_t)t;\n"

@@ -105,7 +105,8 @@ def run_episodes(backend, env, seeds, max_steps: int, energy_model: dict, logger
                     "layers": [{"name": n, "timesteps": int(r.shape[0]), "neurons": int(r.shape[1]),
                                 "bits": encode_spikes(r), "count": c["counts"][n]}
                                for n, r in zip(names, rasters) if n != "encoder" or not netlist.encoder.coding.graded],
-                    "counts": c["counts"], "synops": c["synops"], "macs": c["macs"], "energy_pj": round(c["energy_pj"], 3)})
+                    "counts": c["counts"], "synops": c["synops"], "macs": c["macs"],
+                    "energy_pj": round(c["energy_pj"], 3)})
             obs = next_obs
             steps += 1
             clock += 1

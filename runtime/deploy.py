@@ -174,7 +174,8 @@ def run_closed_loop(netlist_path: str | Path, opts: RunOptions = RunOptions(), p
             logger.close()  # an interruption included: the file is finished and readable
     env.close()
     s = result.summaries
-    result.report = {"netlist": str(path), "netlist_content_hash": chash, "env_id": env_id, "backend": opts.backend.value,
+    result.report = {"netlist": str(path), "netlist_content_hash": chash, "env_id": env_id,
+                     "backend": opts.backend.value,
                      "energy_model": model["name"], "log": str(opts.log) if opts.log else None,
                      "episodes": [e.to_dict() for e in s],
                      "mean_return": float(np.mean([e.ret for e in s])) if s else None,

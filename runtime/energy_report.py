@@ -135,17 +135,20 @@ def format_report(r: dict, name: str) -> str:
     lines.append(f"{'total per inference':<18}{'':>8}{'':>10}{'':>9}{t['synops_per_inference']:>11.1f}"
           f"{t['neuron_updates_per_inference']:>9.0f}{t['macs_per_inference']:>7.0f}"
           f"{t['energy_pj_per_inference'] * nj:>11.3f}")
-    lines.append(f"per 1000-step episode: {t['energy_uj_per_1000_steps']:.3f} uJ; at {t['control_rate_hz']:.0f} actions/s: "
+    lines.append(f"per 1000-step episode: {t['energy_uj_per_1000_steps']:.3f} uJ; "
+          f"at {t['control_rate_hz']:.0f} actions/s: "
           f"{t['power_uw']:.3f} uW")
     lines.append(f"dense ANN {a['shape']} ({a['macs_per_inference']} MACs per inference): fp32 "
           f"{a['fp32_pj_per_inference'] * nj:.2f} nJ (SNN/ANN {a['snn_over_ann_fp32']:.3f}), int8 "
           f"{a['int8_pj_per_inference'] * nj:.2f} nJ (SNN/ANN {a['snn_over_ann_int8']:.3f})")
-    lines.append("  fp32 ANN: the float network this SNN replaces on a GPU-like target; int8 ANN: the fair comparison for an "
+    lines.append("  fp32 ANN: the float network this SNN replaces on a GPU-like target; "
+          "int8 ANN: the fair comparison for an "
           "integer chip")
     s = r["sensitivity"]
     rate = "as measured" if r.get("measured") else "at the calibration estimate"
     lines.append(f"sensitivity to firing rate: {s['energy_pj_at_half_rate'] * nj:.2f} nJ at half, "
-          f"{s['energy_pj_at_measured_rate'] * nj:.2f} nJ {rate}, {s['energy_pj_at_2x_rate'] * nj:.2f} nJ at twice the rate")
+          f"{s['energy_pj_at_measured_rate'] * nj:.2f} nJ {rate}, "
+          f"{s['energy_pj_at_2x_rate'] * nj:.2f} nJ at twice the rate")
     for line in r["assumptions"]:
         lines.append(f"  assumption: {line}")
     return "\n".join(lines)

@@ -74,7 +74,8 @@ class RunLog:
                              f"before its first chunk of messages is complete, and has no footer); "
                              f"recovered {self.recovered()}")
         if "lisan-run" not in self.metadata or "/step" not in {c[0] for c in self.channels.values()}:
-            raise LisanError(f"{self.path}: an MCAP file, but not a lisan-run log (no lisan-run metadata or /step channel)")
+            raise LisanError(f"{self.path}: an MCAP file, but not a lisan-run log "
+                             "(no lisan-run metadata or /step channel)")
 
     def netlist_document(self) -> tuple[bytes, dict]:
         if "netlist.json" not in self.attachments:

@@ -108,7 +108,8 @@ class Wavefront:
         plan.state.fill(0)
         if plan.keep is not None:
             plan.keep.fill(1)
-        for g, (ff0_dst, matmuls, st, decay, c, v, ff, bias, keep, laterals, reset, theta, out) in enumerate(plan.steps):
+        for g, step in enumerate(plan.steps):
+            ff0_dst, matmuls, st, decay, c, v, ff, bias, keep, laterals, reset, theta, out = step
             if ff0_dst is not None:
                 ff0_dst[...] = ff0[g]
             for src, w, dst in matmuls:

@@ -17,8 +17,10 @@ from types import SimpleNamespace
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-MODULES = {"lisan-run": "lisan_deploy.cli.run", "lisan-inspect": "lisan_deploy.cli.inspect", "lisan-verify": "lisan_deploy.cli.verify",
-           "lisan-export": "lisan_deploy.cli.export", "lisan-train": "lisan_deploy.cli.train", "lisan-energy": "lisan_deploy.cli.energy",
+MODULES = {"lisan-run": "lisan_deploy.cli.run", "lisan-inspect": "lisan_deploy.cli.inspect",
+           "lisan-verify": "lisan_deploy.cli.verify",
+           "lisan-export": "lisan_deploy.cli.export", "lisan-train": "lisan_deploy.cli.train",
+           "lisan-energy": "lisan_deploy.cli.energy",
            "lisan-import": "lisan_deploy.cli.import_", "lisan-netlist": "lisan_deploy.cli.netlist",
            "lisan-sweep": "lisan_deploy.cli.sweep", "lisan-report": "lisan_deploy.cli.report"}
 _CACHE: dict = {}

@@ -17,8 +17,8 @@ from torch.overrides import TorchFunctionMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-import bench_recurrence  # noqa: E402
-import bench_training  # noqa: E402
+import bench_recurrence
+import bench_training
 
 
 class CountCalls(TorchFunctionMode):

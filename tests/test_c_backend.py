@@ -65,7 +65,8 @@ def test_c_equals_the_engine(hopper_obs, preset, kw, bits):
 
 @pytest.mark.parametrize("bits", [2, 6])
 def test_c_equals_the_engine_at_other_widths(hopper_obs, bits):
-    net = build_netlist(spec_from_actor(make_actor("lisan", hot=True)), bits, {"preset": "lisan", "env_id": "Hopper-v5"})
+    net = build_netlist(spec_from_actor(make_actor("lisan", hot=True)), bits,
+                        {"preset": "lisan", "env_id": "Hopper-v5"})
     assert_c_equals_engine(net, observations(net, hopper_obs, seed=bits))
 
 

@@ -117,15 +117,18 @@ def test_lisan_energy_cli(tmp_path):
 
     path = tmp_path / "n.netlist.json"
     save_netlist(netlist.with_meta(stats=spike_statistics(netlist, res, (24, 16), "test")), path)
-    out = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.energy", str(path), "--json", "--control-rate", "125"],
+    out = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.energy", str(path), "--json",
+                          "--control-rate", "125"],
                          capture_output=True, text=True, check=True)
     r = json.loads(out.stdout)
     counts = count_per_sample(netlist, res.encoder, res.spikes)
-    assert r["totals"]["synops_per_inference"] == pytest.approx(sum(c["synops"].mean() for c in counts.values()), rel=1e-3)
+    assert r["totals"]["synops_per_inference"] == pytest.approx(sum(c["synops"].mean() for c in counts.values()),
+                                                                rel=1e-3)
     assert r["ann"]["macs_per_inference"] == 5 * 24 + 24 * 16 + 16 * 2
     total = r["totals"]["energy_pj_per_inference"]
     assert r["totals"]["power_uw"] == pytest.approx(total * 125 / 1e6)
     assert r["sensitivity"]["energy_pj_at_2x_rate"] == pytest.approx(total + r["totals"]["synops_per_inference"] * 0.1)
-    bad = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.energy", str(path), "--model", str(tmp_path / "none.json"),
+    bad = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.energy", str(path), "--model",
+                          str(tmp_path / "none.json"),
                           "--control-rate", "1"], capture_output=True, text=True)
     assert bad.returncode != 0 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

@@ -47,7 +47,8 @@ def test_fine_tuning_run_files_and_its_step_zero(source, tmp_path):
     assert run["td3"]["actor_lr"] == 1e-5 and run["td3"]["start_steps"] == 0  # the fine-tuning defaults
     steps = [int(r.split(",")[0]) for r in (out / "curve.csv").read_text().splitlines()[1:]]
     assert steps == [0, 200, 400], "step 0 is the post-training integer actor"
-    assert {"teacher.pt", "latest.pt", "best.pt", "resume.pt", "curve.csv", "curve.png"} <= {p.name for p in out.iterdir()}
+    made = {p.name for p in out.iterdir()}
+    assert {"teacher.pt", "latest.pt", "best.pt", "resume.pt", "curve.csv", "curve.png"} <= made
     ckpt = load_torch_file(out / "latest.pt")
     assert ckpt["fixed_point"] == {"bits": 4, "weight_shifts": run["fine_tune"]["weight_shifts"]}
     assert_same_weights(load_actor(out / "teacher.pt")[0].state_dict(), load_actor(source["actor"])[0].state_dict())

@@ -38,7 +38,8 @@ def popsan():
     with torch.no_grad():
         for _ in range(300):
             seen.append(obs)
-            obs, _, terminated, truncated, _ = env.step(actor(torch.as_tensor(obs, dtype=torch.float32)[None])[0].numpy())
+            action = actor(torch.as_tensor(obs, dtype=torch.float32)[None])[0].numpy()
+            obs, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 break
     env.close()

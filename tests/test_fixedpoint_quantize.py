@@ -1,4 +1,5 @@
-"""Quantizers (lisan_deploy/fixedpoint/quantize.py) and the static bound analysis (lisan_deploy/fixedpoint/bounds.py)."""
+"""Quantizers (lisan_deploy/fixedpoint/quantize.py) and the static bound analysis
+(lisan_deploy/fixedpoint/bounds.py)."""
 
 import math
 from fractions import Fraction
@@ -115,7 +116,7 @@ def test_unsupported_codings_and_bits():
     for bits in (3, 8):
         obs, enc, layers, dec = quantize_actor(spec, bits)
         limit = 2 ** (bits - 1) - 1
-        assert max(int(np.abs(l.weights).max()) for l in layers) == limit
+        assert max(int(np.abs(layer.weights).max()) for layer in layers) == limit
         assert np.abs(dec.weights).max() == limit
 
 

@@ -11,7 +11,8 @@ import pytest
 from lisan_deploy.fixedpoint import (STATE_MAX, GaussianEncoder, IntegerDecoder, ObservationQuantizer, div_trunc,
                                      div_trunc_pow2, saturate)
 from lisan_deploy.fixedpoint.arith import quantize_decay, symmetric_limit
-from lisan_deploy.fixedpoint.quantize import gaussian_table, quantize_decoder, quantize_encoder, quantize_observation, tanh_table
+from lisan_deploy.fixedpoint.quantize import (gaussian_table, quantize_decoder, quantize_encoder, quantize_observation,
+                                              tanh_table)
 
 I32 = np.iinfo(np.int32)
 

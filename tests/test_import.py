@@ -47,7 +47,8 @@ def test_bad_stats_files(tmp_path):
     (tmp_path / "junk.p").write_bytes(b"\x80\x04junk")
     (tmp_path / "three.p").write_bytes(pickle.dumps([np.zeros(2)] * 3))
     (tmp_path / "bad.json").write_text("{\"mean\": 1}")
-    for name, what in [("junk.p", "not a readable"), ("three.p", "list"), ("bad.json", "mean"), ("missing.p", "not found")]:
+    for name, what in [("junk.p", "not a readable"), ("three.p", "list"), ("bad.json", "mean"),
+                       ("missing.p", "not found")]:
         with pytest.raises(LisanError, match=what):
             load_stats(tmp_path / name)
 
@@ -58,7 +59,8 @@ def fake_popsan_state(obs=3, hidden=(8, 6), act=2, pop=10):
     sizes = (obs * pop, *hidden)
     for i, (m, n) in enumerate(zip(sizes[:-1], sizes[1:])):
         sd[f"snn.hidden_layers.{i}.weight"], sd[f"snn.hidden_layers.{i}.bias"] = torch.randn(n, m), torch.randn(n)
-    sd["snn.out_pop_layer.weight"], sd["snn.out_pop_layer.bias"] = torch.randn(act * pop, hidden[-1]), torch.randn(act * pop)
+    sd["snn.out_pop_layer.weight"] = torch.randn(act * pop, hidden[-1])
+    sd["snn.out_pop_layer.bias"] = torch.randn(act * pop)
     sd["decoder.decoder.weight"], sd["decoder.decoder.bias"] = torch.randn(act, 1, pop), torch.randn(act)
     return sd
 
@@ -95,7 +97,7 @@ def test_cli_on_the_real_popsan_actor(tmp_path):
     r = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.import_", "popsan", str(POPSAN / "actor_state_dict.pt"),
                         "--stats", str(evil), "--env", "halfcheetah", "--out", str(tmp_path / "x.pt")],
                        capture_output=True, text=True)
-    lines = [l for l in r.stderr.splitlines() if l.strip() and "WARNING" not in l]
+    lines = [line for line in r.stderr.splitlines() if line.strip() and "WARNING" not in line]
     assert r.returncode == 2 and len(lines) == 1 and "refusing to unpickle" in lines[0]
     assert not (tmp_path / "x.pt").exists()
 

@@ -21,7 +21,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
-CORE, RUNTIME, TRAINING, EXPORTERS = "lisan_deploy", "lisan_deploy.runtime", "lisan_deploy.training", "lisan_deploy.exporters"
+CORE, RUNTIME = "lisan_deploy", "lisan_deploy.runtime"
+TRAINING, EXPORTERS = "lisan_deploy.training", "lisan_deploy.exporters"
 COMMANDS = "command modules"
 ALLOWED = {
     CORE: {CORE},

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from _lisan_run_common import assert_one_line_error, copy_log, logged_runs, perturbed_onnx, run, run_all
+from _lisan_run_common import assert_one_line_error, copy_log, logged_runs, perturbed_onnx, run_all
 from lisan_deploy.exporters.fidelity import open_loop_fidelity
 from lisan_deploy.cli import run_main
 from lisan_deploy.netlist import load_netlist

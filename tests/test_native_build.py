@@ -105,7 +105,8 @@ def test_each_source_and_toolchain_builds_once_in_a_shared_cache(tmp_path):
     a, b = tiny_source(tmp_path, 3), tiny_source(tmp_path, 4)
     real = shutil.which(os.environ.get("CXX", "c++"))
     other = tmp_path / "other-c++"  # another compiler version (the same binary underneath)
-    other.write_text(f'#!/bin/sh\n[ "$1" = "--version" ] && {{ echo "c++ (other) 99.0.0"; exit 0; }}\nexec {real} "$@"\n')
+    other.write_text('#!/bin/sh\n[ "$1" = "--version" ] && { echo "c++ (other) 99.0.0"; exit 0; }\n'
+                     f'exec {real} "$@"\n')
     other.chmod(0o755)
     first = {}
     for label, source, extra in [("a", a, {}), ("b", b, {}), ("a-other", a, {"CXX": str(other)})]:

@@ -15,7 +15,8 @@ from lisan_deploy.training.actor_spec import spec_from_actor
 from lisan_deploy.arrays import decode_array, encode_array
 from lisan_deploy.config import preset_config
 from lisan_deploy.errors import LisanError
-from lisan_deploy.netlist import Netlist, build_netlist, content_hash, load_netlist, save_netlist, schema, validate_document
+from lisan_deploy.netlist import (Netlist, build_netlist, content_hash, load_netlist, save_netlist, schema,
+                                  validate_document)
 from lisan_deploy.runtime.engine import Engine
 from lisan_deploy.training.actor import build_actor
 

@@ -17,7 +17,8 @@ import torch
 from lisan_deploy.config import Surrogate, preset_config
 from lisan_deploy.training.actor import SpikingActor, build_actor
 from lisan_deploy.training.native import native_recurrence
-from lisan_deploy.training.neurons import (NeuronParams, SpikingLayer, SpikingRecurrence, lateral_mask, recurrence_backward_python,
+from lisan_deploy.training.neurons import (NeuronParams, SpikingLayer, SpikingRecurrence, lateral_mask,
+                                           recurrence_backward_python,
                               run_dynamics_python)
 from lisan_deploy.training.reference import reference_policy
 from lisan_deploy.training.surrogate import SpikeFunction, surrogate
@@ -312,7 +313,8 @@ def implementation(request, monkeypatch):
     return request.param
 
 
-@pytest.mark.parametrize("preset,coding,extra", CASES, ids=[f"{p}-{c}{''.join('-' + str(v) for v in e.values())}" for p, c, e in CASES])
+@pytest.mark.parametrize("preset,coding,extra", CASES,
+                         ids=[f"{p}-{c}{''.join('-' + str(v) for v in e.values())}" for p, c, e in CASES])
 def test_fast_equals_reference(preset, coding, extra, implementation):
     actor = _actor(preset, coding, **extra)
     gen = torch.Generator().manual_seed(7)

@@ -52,7 +52,8 @@ ACTORS = {"popsan": lambda: make_actor("popsan"), "popsan-sr": lambda: make_acto
           "popsan-ref": lambda: make_actor("popsan-ref"), "popsan-hot": lambda: make_actor("popsan", hot=True),
           "popsan-T8": lambda: make_actor("popsan-sr", timesteps=8, hot=True),
           "shipped-popsan": lambda: load_actor(ROOT / "examples/hopper-popsan/actor.pt")[0],
-          "lisan": lambda: make_actor("lisan", hot=True), "lisan-band": lambda: make_actor("lisan", lateral="band", lateral_k=4),
+          "lisan": lambda: make_actor("lisan", hot=True),
+          "lisan-band": lambda: make_actor("lisan", lateral="band", lateral_k=4),
           "popsan-li": lambda: make_actor("popsan-li"),
           "shipped-lisan": lambda: load_actor(ROOT / "examples/hopper-lisan/actor.pt")[0]}
 
@@ -98,7 +99,8 @@ def test_what_nir_cannot_carry_is_refused_in_one_line(tmp_path):
 
 
 def test_lisan_export_nir_writes_the_graph(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.export", str(ROOT / "examples/hopper-popsan/actor.pt"),
+    res = subprocess.run([sys.executable, "-m", "lisan_deploy.cli.export",
+                          str(ROOT / "examples/hopper-popsan/actor.pt"),
                           "--nir", "--out-dir", str(tmp_path)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert str(tmp_path / "actor.nir") in res.stdout and (tmp_path / "actor.float.onnx").is_file()
@@ -128,7 +130,8 @@ def test_the_graph_reads_back_with_the_formulas_parameters(tmp_path):
             for field, value in want.items():
                 np.testing.assert_array_equal(getattr(lif, field), np.full(n, value, np.float32), err_msg=field)
             if lateral:
-                assert {(f"affine{i}", f"cur{i}"), (f"cdec{i}", f"cur{i}"), (f"cur{i}", f"cdec{i}"), (f"cur{i}", f"lif{i}"),
+                assert {(f"affine{i}", f"cur{i}"), (f"cdec{i}", f"cur{i}"), (f"cur{i}", f"cdec{i}"),
+                        (f"cur{i}", f"lif{i}"),
                         (f"lat{i}", f"lif{i}"), (f"lif{i}", f"lat{i}")} <= set(g.edges)
                 np.testing.assert_array_equal(g.nodes[f"lat{i}"].weight, layer.effective_lateral().detach().numpy())
                 np.testing.assert_array_equal(g.nodes[f"cdec{i}"].weight, (a * np.eye(n)).astype(np.float32))

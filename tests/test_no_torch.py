@@ -23,7 +23,8 @@ def test_lisan_run_without_torch(tmp_path):
     save_netlist(build_netlist(spec_from_actor(actor), 8, {"preset": "lisan", "env_id": "Hopper-v5"}), path)
     code = BLOCK_TORCH + (
         "from lisan_deploy.cli.run import main\n"
-        f"raise SystemExit(main([{str(path)!r}, '--max-steps', '20', '--json', '--log', {str(tmp_path / 'r.mcap')!r}]))\n")
+        f"raise SystemExit(main([{str(path)!r}, '--max-steps', '20', '--json', "
+        f"'--log', {str(tmp_path / 'r.mcap')!r}]))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
@@ -35,7 +36,8 @@ def test_lisan_run_without_torch(tmp_path):
         "from lisan_deploy.cli.inspect import main as inspect\n"
         "from lisan_deploy.cli.energy import main as energy\n"
         f"assert inspect([{str(tmp_path / 'r.mcap')!r}, '--json']) == 0\n"
-        f"assert energy([{str(path)!r}, '--log', {str(tmp_path / 'r.mcap')!r}, '--control-rate', '125', '--json']) == 0\n")
+        f"assert energy([{str(path)!r}, '--log', {str(tmp_path / 'r.mcap')!r}, "
+        "'--control-rate', '125', '--json']) == 0\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
 
@@ -58,7 +60,8 @@ def test_train_and_export_answer_help_version_and_bad_flags_without_torch_or_onn
                                ("lisan_deploy.cli.train", ["--fine-tune", "sideways"], 2),
                                ("lisan_deploy.cli.export", ["--version"], 0),
                                ("lisan_deploy.cli.export", ["x.pt", "--max-steps", "0"], 2)]:
-        script = block + f"import runpy, sys; sys.argv = ['x', *{argv!r}]; runpy.run_module({module!r}, run_name='__main__')"
+        script = block + (f"import runpy, sys; sys.argv = ['x', *{argv!r}]; "
+                          f"runpy.run_module({module!r}, run_name='__main__')")
         r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
         assert r.returncode == code, (module, argv, r.stderr)
         assert "Traceback" not in r.stderr and ("usage:" in r.stdout) == (argv == ["--help"]), (module, argv, r.stderr)

@@ -142,7 +142,8 @@ CASES = [
     ("lisan", {}), ("popsan", {}), ("popsan-sr", {}), ("popsan-li", {}), ("popsan-ref", {}),
     ("lisan", {"lateral": "band", "lateral_k": 4}), ("lisan", {"coding": "pop"}), ("popsan", {"coding": "pop"}),
     ("popsan-sr", {"hot": True}), ("lisan", {"hot": True, "lateral": "band", "lateral_k": 8}),
-    ("popsan", {"obs_norm": False}), ("lisan", {"timesteps": 1, "coding": "pop", "hot": True}), ("popsan-sr", {"timesteps": 8, "hot": True}),
+    ("popsan", {"obs_norm": False}), ("lisan", {"timesteps": 1, "coding": "pop", "hot": True}),
+    ("popsan-sr", {"timesteps": 8, "hot": True}),
 ]
 
 

@@ -47,7 +47,8 @@ def expected_files() -> list[str]:
 
 def test_every_package_folder_is_found():
     """Every folder holding an __init__.py is a package of the wheel (the check is against the file list)."""
-    folders = {p.parent.relative_to(ROOT).as_posix() for folder in MAPPING for p in (ROOT / folder).rglob("__init__.py")}
+    folders = {p.parent.relative_to(ROOT).as_posix()
+               for folder in MAPPING for p in (ROOT / folder).rglob("__init__.py")}
     assert {"lisan_deploy/report", "lisan_deploy/fixedpoint", "training", "exporters", "runtime"} <= folders
     files = expected_files()
     for data in ("lisan_deploy/training/csrc/spiking_recurrence.cpp", "lisan_deploy/schemas/netlist.schema.json"):

@@ -2,7 +2,6 @@
 inspect.png marks episode boundaries and keeps equal firing-rate lines visible; energy.png names the netlist;
 verify.png labels its rasters' axes and draws agreement bars against a threshold line on a range that shows them."""
 
-import shutil
 
 import pytest
 
@@ -78,9 +77,6 @@ def test_inspect_plot(made, figures, tmp_path):
 
 
 def test_energy_plot_names_the_netlist(made, figures, tmp_path):
-    import json
-    import subprocess
-    import sys
 
     from lisan_deploy.cli import energy as energy_cli
 

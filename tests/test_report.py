@@ -136,7 +136,8 @@ def test_fig2_simulation_is_the_training_recurrence(reset, lateral):
     w = w if lateral else None
     spikes, volts = simulate(drive, w, reset)
     p = NeuronParams(0.5, 0.5, 0.5, 0.5, reset)
-    ref_s, ref_v = run_dynamics_python(torch.from_numpy(drive)[:, None, :], None if w is None else torch.from_numpy(w), p)
+    ref_s, ref_v = run_dynamics_python(torch.from_numpy(drive)[:, None, :],
+                                       None if w is None else torch.from_numpy(w), p)
     assert np.array_equal(spikes, ref_s[:, 0].numpy())
     assert np.array_equal(volts, ref_v[:, 0].numpy())
     assert 0 < spikes.mean() < 1  # the drive makes the neurons fire some of the time

@@ -32,7 +32,8 @@ def test_bootstrap_interval_of_the_mean_matches_the_normal_approximation():
     s = compare_returns(x, x + 10)
     half = 1.96 * x.std(ddof=1) / np.sqrt(x.size)
     lo, hi = s["deployed_ci"]
-    assert lo == pytest.approx(x.mean() - half, abs=0.15 * half) and hi == pytest.approx(x.mean() + half, abs=0.15 * half)
+    assert lo == pytest.approx(x.mean() - half, abs=0.15 * half)
+    assert hi == pytest.approx(x.mean() + half, abs=0.15 * half)
 
 
 def test_bad_input_and_the_printed_lines():

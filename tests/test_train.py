@@ -57,7 +57,9 @@ RESUME_CASES = {
 def resume_case(request, tmp_path_factory):
     preset, kw, total, start, every, stop = RESUME_CASES[request.param]
     base = tmp_path_factory.mktemp(request.param)
-    make = lambda **over: pendulum_run(preset, total=over.get("total", total), start=start, eval_every=every, **kw)
+
+    def make(**over):
+        return pendulum_run(preset, total=over.get("total", total), start=start, eval_every=every, **kw)
 
     full = base / "full"
     history = start_run(full, make()).train(progress=False)

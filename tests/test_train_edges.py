@@ -42,7 +42,8 @@ def test_a_budget_at_or_below_start_steps_warns(tmp_path):
 
 def test_ctrl_c_says_what_resume_will_redo_and_draws_the_curve(tmp_path):
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "lisan_deploy.cli.train", *TINY, "--steps", "100000", "--start-steps", "100",
+    proc = subprocess.Popen([sys.executable, "-m", "lisan_deploy.cli.train", *TINY, "--steps", "100000",
+                             "--start-steps", "100",
                              "--eval-every", "200", "--out", str(run)], cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 240

@@ -42,7 +42,9 @@ def mlp_spec_from_actor(actor) -> FloatMLPSpec:
     """Read a training.actor.DeepActor's (DAN's) parameters (torch) into numpy."""
     cfg: ActorConfig = actor.config
     if cfg.architecture is not Architecture.DAN:
-        raise LisanError(f"preset {cfg.preset!r} is a spiking actor, not a DAN (MLP) actor: read it with spec_from_actor")
+        raise LisanError(f"preset {cfg.preset!r} is a spiking actor, not a DAN (MLP) actor: "
+                         "read it with spec_from_actor")
     linears = [m for m in actor.net if hasattr(m, "weight")]
     mean, var = _obs_stats(actor)
-    return FloatMLPSpec(cfg, mean, var, tuple(_numpy(m.weight) for m in linears), tuple(_numpy(m.bias) for m in linears))
+    return FloatMLPSpec(cfg, mean, var, tuple(_numpy(m.weight) for m in linears),
+                        tuple(_numpy(m.bias) for m in linears))

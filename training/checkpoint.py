@@ -103,7 +103,8 @@ def load_actor(path: str | Path) -> tuple[torch.nn.Module, dict]:
     try:
         actor.load_state_dict(ckpt["state_dict"])
     except RuntimeError as exc:
-        raise LisanError(f"{path}: weights do not match the configuration ({shorten(str(exc).splitlines()[0])})") from None
+        raise LisanError(f"{path}: weights do not match the configuration "
+                         f"({shorten(str(exc).splitlines()[0])})") from None
     for name, tensor in actor.state_dict().items():
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
             raise LisanError(f"{path}: {name} holds NaN or infinite values")

@@ -77,7 +77,9 @@ def run_config(request: TrainRequest) -> RunConfig:
     td3 = {}
     for defaults in (td3_defaults(actor), recipe.td3_defaults(), request.td3):  # the recipe's after: it names its lr
         td3.update(defaults)
-    loop = LoopConfig(env=request.env, total_steps=DEFAULT_STEPS if request.total_steps is None else request.total_steps, seed=request.seed,
+    loop = LoopConfig(env=request.env,
+                      total_steps=DEFAULT_STEPS if request.total_steps is None else request.total_steps,
+                      seed=request.seed,
                       **request.loop)
     return RunConfig(actor, TD3Config(**td3), loop, recipe=recipe.value)
 

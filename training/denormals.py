@@ -5,8 +5,9 @@ and then spend thousands of updates below float32's smallest normal number (2^-1
 arithmetic on them is one to two orders of magnitude slower. A spiking actor whose neurons are silent
 or saturated has many such weights: in the Hopper popsan run at 220k steps, 98 % of the actor's
 Adam moments (and 40 % of the critics') were denormal, and its TD3 update took 10.1 ms with IEEE
-denormals against 6.4 ms flushed (benchmarks/bench_denormals.py, benchmarks/results/). Flushing changes no number at or above 2^-126: a denormal
-input reads as zero (DAZ) and a denormal result is written as zero (FTZ).
+denormals against 6.4 ms flushed (benchmarks/bench_denormals.py, benchmarks/results/). Flushing changes
+no number at or above 2^-126: a denormal input reads as zero (DAZ) and a denormal result is written as
+zero (FTZ).
 
 The mode (x86 MXCSR, `torch.set_flush_denormal`) belongs to a thread. `flushed_denormals` sets it on
 the calling thread for the updates only, so that MuJoCo, numpy and the evaluations between them keep

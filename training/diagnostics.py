@@ -33,7 +33,8 @@ import torch
 
 from .evaluate import population_shares
 
-DIAGNOSTIC_FIELDS = ("out_never", "out_always", "out_dead_neurons", "out_constant", "out_v_mean", "out_v_std", "out_ff_mean",
+DIAGNOSTIC_FIELDS = ("out_never", "out_always", "out_dead_neurons", "out_constant", "out_v_mean", "out_v_std",
+                     "out_ff_mean",
                      "out_ff_std", "dec_w_abs", "dec_b_abs", "act_std", "act_at_limit", "grad_actor", "grad_out",
                      "grad_in", "dqda_norm", "dqda_agreement", "dqda_outward")
 
@@ -63,9 +64,9 @@ def _spike_statistics(actor, raw: torch.Tensor) -> dict[str, float]:
     finally:
         actor.train(training)
     out: dict[str, float] = {}
-    for l, (spikes, volts) in enumerate(zip(trace["spikes"], trace["volts"]), start=1):
-        out[f"l{l}_in_window"] = float((volts - cfg.threshold).abs().lt(cfg.surrogate_window).double().mean())
-        out[f"l{l}_rate"] = float(spikes.mean())
+    for depth, (spikes, volts) in enumerate(zip(trace["spikes"], trace["volts"]), start=1):
+        out[f"l{depth}_in_window"] = float((volts - cfg.threshold).abs().lt(cfg.surrogate_window).double().mean())
+        out[f"l{depth}_rate"] = float(spikes.mean())
     spikes, volts = trace["spikes"][-1], trace["volts"][-1]
     never, always, constant = population_shares(spikes)
     below = trace["spikes"][-2] if len(trace["spikes"]) > 1 else trace["encoder"]

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lisan_deploy.atomic import lock_folder, make_folder, write_text_atomic
+from lisan_deploy.atomic import lock_folder, write_text_atomic
 from lisan_deploy.seeds import SEED_LIMIT
 from lisan_deploy.config import ActorConfig, FineTuneConfig, FineTuneMethod, check_config
 from lisan_deploy.envs import continuous_action_space, make_env, resolve_env_id
@@ -487,7 +487,8 @@ def resume_run(run_dir: str | Path, total_steps: int | None = None) -> Trainer:
         try:
             trainer.load_state_dict(state)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            raise LisanError(f"{state_path}: damaged training state ({type(exc).__name__}: {shorten(str(exc), 100)})") from None
+            raise LisanError(f"{state_path}: damaged training state "
+                             f"({type(exc).__name__}: {shorten(str(exc), 100)})") from None
     trainer.folder_lock = lock
     # The checkpoints and curve may run ahead of resume.pt (it waits for an episode end): count them too.
     reached = max([trainer.step, *(int(h["step"]) for h in trainer.history)])

@@ -1,4 +1,5 @@
-"""`lisan-export`: a trained actor checkpoint to a fixed-point netlist and integer ONNX (also C99, NIR), or float ONNX."""
+"""`lisan-export`: a trained actor checkpoint to a fixed-point netlist and integer ONNX (also C99, NIR),
+or float ONNX."""
 
 from __future__ import annotations
 

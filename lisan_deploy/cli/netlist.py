@@ -78,7 +78,8 @@ def rehash(args) -> int:
     problems = [p for p in document_problems(doc) if not p.startswith("content hash ")]
     if problems:
         raise LisanError(f"{path} is not a sound netlist, so its hash stays as it is: {problems[0]}"
-                         + (f" (and {len(problems) - 1} more: lisan-netlist check {path})" if len(problems) > 1 else ""))
+                         + (f" (and {len(problems) - 1} more: lisan-netlist check {path})"
+                            if len(problems) > 1 else ""))
     old, new = doc.get("content_hash"), content_hash(doc)
     doc["content_hash"] = new
     write_text_atomic(out, json.dumps(doc, indent=1, allow_nan=False) + "\n")  # the layout save_netlist writes

@@ -20,8 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="lisan-report",
         description="Report a lisan-sweep: Table 2 as the LISAN paper defines it (per model and environment, the "
                     "maximum over evaluations of the return averaged over seeds; and each seed's best, mean +- std) "
-                    "as Markdown and CSV, the spiking actors' output population (silent and saturated neurons, evaluations "
-                    "at which it was dead) in the Markdown, learning curves with a std band per environment (Fig. 4), the input "
+                    "as Markdown and CSV, the spiking actors' output population (silent and saturated neurons, "
+                    "evaluations at which it was dead) in the Markdown, learning curves with a std band per "
+                    "environment (Fig. 4), the input "
                     "codings where the grid has a coding axis (Fig. 5), and Fig. 2 (LIF against LISN dynamics). "
                     "Reports a sweep still running over the steps all its seeds have reached.",
         epilog=examples("lisan-report runs/table2                  # into runs/table2/report/",

@@ -1,4 +1,5 @@
-"""`lisan-run`: drive a Gymnasium task with a fixed-point netlist (numpy engine, integer ONNX or generated C), log to MCAP."""
+"""`lisan-run`: drive a Gymnasium task with a fixed-point netlist (numpy engine, integer ONNX or generated C),
+log to MCAP."""
 
 from __future__ import annotations
 
@@ -48,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--energy-model", "--model", dest="energy_model", default="horowitz45-int",
                    help=f"energy model: {', '.join(ENERGY_MODELS)} or a JSON file (alias: --model)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no table: only the log's path, warnings and errors (as --quiet in every "
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar and no table: only the log's path, warnings and errors (as --quiet in every "
                         "lisan command)")
     return p
 

@@ -15,7 +15,8 @@ from lisan_deploy.errors import LisanError, shorten
 
 from . import parse_seeds
 
-from lisan_deploy.training.sweep import (Grid, NoSweepYet, OtherSeedBatching, OtherTrials, Task, check_trials, make_tasks,
+from lisan_deploy.training.sweep import (Grid, NoSweepYet, OtherSeedBatching, OtherTrials, Task, check_trials,
+                                         make_tasks,
                                         open_sweep, read_status, save_sweep, write_status)
 
 
@@ -116,7 +117,8 @@ def progress_table(trials: list[Task], sweep_dir: Path, totals: dict[str, int] |
     """One line per trial; with `totals` (each trial's steps) and `at_a_time` (trials in parallel), a
     last line estimating the time left."""
     width = max(len(t.name) for t in trials)
-    lines = [f"{'trial':<{width}}  {'state':<8} {'step':>9} {'of':>9} {'last eval':>10} {'best eval':>10} {'steps/s':>8}"]
+    lines = [f"{'trial':<{width}}  {'state':<8} {'step':>9} {'of':>9} {'last eval':>10} {'best eval':>10} "
+             f"{'steps/s':>8}"]
     statuses = [read_status(sweep_dir / t.name) for t in trials]
     for t, s in zip(trials, statuses):
         lines.append(f"{t.name:<{width}}  {s['state']:<8} {fmt(s.get('step'), 'd'):>9} {fmt(s.get('total'), 'd'):>9} "

@@ -11,7 +11,7 @@ from lisan_deploy.config import (CODINGS, LATERALS, PRESETS, RESETS, SPIKING_TD3
                                  FineTuneMethod, TD3Config)
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
-from lisan_deploy.training.recipe import RECIPES, Recipe
+from lisan_deploy.training.recipe import RECIPES
 
 from . import (HelpFormatter, OneLineErrorParser, add_version, count, examples, flag_hints, parse_seeds, run_main, seed,
                weight_bits)
@@ -80,7 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter)
     add_version(p)
     p.add_argument("--env", default=None,
-                   help=f"environment: {', '.join(SHORT_NAMES)} or a Gymnasium id such as Pendulum-v1 (default: hopper)")
+                   help=f"environment: {', '.join(SHORT_NAMES)} or a Gymnasium id such as Pendulum-v1 "
+                        "(default: hopper)")
     p.add_argument("--preset", default=None, help=f"actor preset: {', '.join(PRESETS)} (default: lisan)")
     p.add_argument("--recipe", choices=RECIPES, default=None,
                    help="whose training recipe supplies the defaults: paper (the LISAN paper's TD3, one update "
@@ -111,7 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--fixed-point", metavar="BITS", type=weight_bits, default=None,
                     help="fine-tune at this weight width (2..8) the actor given by --init")
     ft.add_argument("--init", metavar="ACTOR_OR_RUN", default=None,
-                    help="the trained actor to fine-tune: an actor checkpoint (.pt, e.g. examples/hopper-lisan/actor.pt "
+                    help="the trained actor to fine-tune: an actor checkpoint "
+                         "(.pt, e.g. examples/hopper-lisan/actor.pt "
                          "or one from lisan-import) or a run directory (its resume.pt: critics, buffer, optimisers)")
     ft.add_argument("--fine-tune", choices=[m.value for m in FineTuneMethod], default=None,
                     help="distill: the integer actor learns the float actor's actions on the states it visits "
@@ -272,7 +274,8 @@ def start_fine_tune(args, given: dict[str, str]):
     loop = LoopConfig(env=source.env_id, total_steps=100_000 if args.steps is None else args.steps,
                       seed=args.seed or 0, **loop)
     ft = FineTuneConfig(bits=args.fixed_point, method=args.fine_tune or FineTuneMethod.DISTILL.value,
-                        source=str(args.init), critic_warmup=10_000 if args.critic_warmup is None else args.critic_warmup)
+                        source=str(args.init),
+                        critic_warmup=10_000 if args.critic_warmup is None else args.critic_warmup)
     out = args.out or f"runs/{source.actor.config.preset}-int{args.fixed_point}-{ft.method}-s{args.seed or 0}"
     trainer = start_run(out, RunConfig(source.actor.config, TD3Config(**td3), loop, ft), source)
     if trainer.warm_critics and loop.total_steps <= ft.critic_warmup:

@@ -41,7 +41,8 @@ def layer_bounds(layer, x_max: int, timesteps: int | None) -> dict:
           and decay_product <= INT32_MAX and pre_saturation_sum <= INT32_MAX and ff <= INT32_MAX - STATE_MAX)
     finite = lambda x: int(np.ceil(x)) if np.isfinite(x) else None  # noqa: E731
     return {
-        "stage": layer.name, "matmul_dtype": layer.exact_dtype.value, "accumulator_max": acc, "weight_shift": layer.weight_shift,
+        "stage": layer.name, "matmul_dtype": layer.exact_dtype.value, "accumulator_max": acc,
+        "weight_shift": layer.weight_shift,
         "feedforward_max": ff, "current_max": finite(c_bound), "lateral_max": lat,
         "voltage_max": finite(v_bound), "decay_product_max": decay_product,
         "current_saturates": bool(c_bound > STATE_MAX), "voltage_saturates": bool(v_bound > STATE_MAX),

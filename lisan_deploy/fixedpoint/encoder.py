@@ -87,7 +87,8 @@ class GaussianEncoder:
             raise ValueError("encoder widths, shift, threshold and timesteps must be positive")
         if np.any(self.table < 0) or np.any(self.table > (1 << self.stim_bits)):
             raise ValueError("encoder table entries must lie in [0, 2^stim_bits]")
-        if self.coding is Coding.POP_DET and self.timesteps * (int(self.table.max()) - self.threshold) >= self.threshold:
+        if (self.coding is Coding.POP_DET
+                and self.timesteps * (int(self.table.max()) - self.threshold) >= self.threshold):
             raise ValueError("encoder threshold too low for its table: a neuron could fire twice in one step")
 
     @property

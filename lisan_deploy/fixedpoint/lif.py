@@ -119,8 +119,9 @@ class IntegerLIF:
             (np.all(np.abs(self.bias) <= STATE_MAX) and np.all(self.threshold <= STATE_MAX),
              "bias and threshold must fit the state width"),
             (isinstance(self.exact_dtype, ExactDtype), ExactDtype.refusal(self.exact_dtype, "exact_dtype")),
-            (not getattr(self.reset, "subtracts_threshold", False) or (self.reset_decrement is not None and self.reset_decrement.shape == (n,)
-                                      and np.all(self.reset_decrement >= 0)),
+            (not getattr(self.reset, "subtracts_threshold", False)
+             or (self.reset_decrement is not None and self.reset_decrement.shape == (n,)
+                 and np.all(self.reset_decrement >= 0)),
              "a soft-reset layer needs a non-negative reset_decrement per neuron"),
         ]
         if getattr(self.lateral_topology, "connects", False):

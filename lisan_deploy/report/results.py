@@ -154,7 +154,8 @@ def read_sweep(sweep_dir: str | Path, finished_only: bool = False) -> tuple[list
     if not sweep_dir.exists():
         raise LisanError(f"no such folder: {sweep_dir}")
     if not sweep_dir.is_dir():
-        raise LisanError(f"{sweep_dir} is a file: give the sweep's folder (the one lisan-sweep wrote, holding sweep.json)")
+        raise LisanError(f"{sweep_dir} is a file: "
+                         "give the sweep's folder (the one lisan-sweep wrote, holding sweep.json)")
     path = sweep_dir / "sweep.json"
     if not path.exists() and (sweep_dir / GROUP_FILE).exists():
         return read_group(sweep_dir, finished_only)
