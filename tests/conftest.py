@@ -1,10 +1,12 @@
-"""Shared test setup: one torch thread (the test machine is small and shared).
+"""Shared test setup: one torch thread (the test machine is small and shared), and the fixture
+hopper_obs (a Hopper-v5 rollout) of the export tests.
 
 torch is optional here: the deployment side (lisan_deploy/, runtime/) is tested without it.
 """
 
 import signal
 
+import numpy as np
 import pytest
 
 try:
@@ -39,3 +41,21 @@ def pytest_collection_modifyitems(config, items):
     if slow:
         rest = [item for item in items if not item.get_closest_marker("slow")]
         items[:] = slow + rest
+
+
+@pytest.fixture(scope="module")
+def hopper_obs():
+    """Observations of a short seeded Hopper-v5 rollout with random actions (episodes restart on termination)."""
+    import gymnasium as gym
+
+    env = gym.make("Hopper-v5")
+    env.action_space.seed(0)
+    obs, _ = env.reset(seed=0)
+    seen = []
+    for i in range(300):
+        seen.append(obs)
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            obs, _ = env.reset(seed=i + 1)
+    env.close()
+    return np.asarray(seen, np.float32)

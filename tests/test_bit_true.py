@@ -21,7 +21,7 @@ from lisan_deploy.config import FixedPointConfig
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint import STATE_MAX
 from lisan_deploy.runtime.engine import Engine
-from test_onnx_export import CASES, hopper_obs, make_actor, observations  # noqa: F401 (hopper_obs: a fixture)
+from _actors import CASES, make_actor, observations
 from lisan_deploy.training.bit_true import BitTrueActor, bit_true_forward, fixed_point_config
 
 pytestmark = pytest.mark.filterwarnings("ignore:overflow encountered in multiply:RuntimeWarning")

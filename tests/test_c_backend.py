@@ -23,7 +23,7 @@ from lisan_deploy.fixedpoint import STATE_MAX
 from lisan_deploy.runtime import Engine
 from lisan_deploy.runtime.c_backend import CFLAGS, CBackend, compile_c
 from lisan_deploy.runtime.c_codegen import generate_c
-from test_onnx_export import CASES, hopper_obs, make_actor, observations, saturating  # noqa: F401 (a fixture)
+from _actors import CASES, make_actor, observations, saturating
 
 pytestmark = [pytest.mark.filterwarnings("ignore:overflow encountered in multiply:RuntimeWarning"),
               pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")]

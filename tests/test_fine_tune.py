@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from _lisan_run_common import assert_one_line_error
-from test_train import assert_same_weights, pendulum_run, weights
+from _pendulum import assert_same_weights, pendulum_run, weights
 from lisan_deploy.training.checkpoint import checkpoint_fixed_point, load_actor, load_torch_file
 from lisan_deploy.cli.train import main as train_main
 from lisan_deploy.training.finetune import load_source
@@ -58,7 +58,7 @@ def test_fine_tuning_run_files_and_its_step_zero(source, tmp_path):
 def test_distillation_brings_the_integer_actor_to_the_float_actor(preset):
     """3-bit post-training rounding moves a Hopper-sized actor's actions; 200 distillation steps on its
     observations cut the mean squared action difference to the float actor by at least a fifth."""
-    from test_onnx_export import make_actor
+    from _actors import make_actor
     from lisan_deploy.training.bit_true import bit_true_forward, fixed_point_config
     from lisan_deploy.training.finetune import distill_update, teacher_of
     from lisan_deploy.training.td3 import TD3Agent, TD3Config
@@ -85,7 +85,7 @@ def test_distillation_brings_the_integer_actor_to_the_float_actor(preset):
 def test_td3_target_integers_follow_the_target_actor():
     """The target actor's integers are quantized once per target update: after every update they are
     those of the target actor as it is then (optimiser and lerp kernels do not bump tensor versions)."""
-    from test_onnx_export import make_actor
+    from _actors import make_actor
     from lisan_deploy.training.bit_true import bit_true_forward, fixed_point_config
     from lisan_deploy.training.buffer import ReplayBuffer
     from lisan_deploy.training.td3 import TD3Agent, TD3Config

@@ -18,7 +18,7 @@ import torch
 
 from _lisan_run_common import assert_one_line_error
 from lisan_deploy.training import load_actor
-from test_onnx_export import hopper_obs, make_actor  # noqa: F401 (hopper_obs: a fixture)
+from _actors import make_actor
 
 nir = pytest.importorskip("nir")
 pytest.importorskip("norse")

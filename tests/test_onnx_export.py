@@ -7,26 +7,20 @@ max, zeros, subnormals), at the observation quantizer's clip boundary and its ro
 and visited by a Hopper-v5 rollout.
 """
 
-import dataclasses
-import zlib
-
 import numpy as np
 import onnx
 import onnxruntime as ort
 import pytest
 import torch
 
+from _actors import CASES, OBS_DIM, make_actor, observations, saturating
 from lisan_deploy.training.actor_spec import spec_from_actor
 from lisan_deploy.exporters.onnx_float import build_float_onnx
 from lisan_deploy.exporters.onnx_int import build_integer_onnx
-from lisan_deploy.config import preset_config
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint import STATE_MAX
 from lisan_deploy.netlist import Netlist, build_netlist
 from lisan_deploy.runtime.engine import Engine
-from lisan_deploy.training.actor import build_actor
-
-OBS_DIM, ACT_DIM = 11, 3  # Hopper-v5
 
 # float32 max times a gain overflows to inf on purpose (then clips): not a problem, not worth a warning
 pytestmark = pytest.mark.filterwarnings("ignore:overflow encountered in multiply:RuntimeWarning")
@@ -40,62 +34,6 @@ def session(model: onnx.ModelProto, level: str = "all") -> ort.InferenceSession:
     so.inter_op_num_threads = 1
     so.log_severity_level = 3  # no warnings about initializers a T=1 graph leaves unused
     return ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
-
-
-@pytest.fixture(scope="module")
-def hopper_obs():
-    """Observations of a short seeded Hopper-v5 rollout with random actions (episodes restart on termination)."""
-    import gymnasium as gym
-
-    env = gym.make("Hopper-v5")
-    env.action_space.seed(0)
-    obs, _ = env.reset(seed=0)
-    seen = []
-    for i in range(300):
-        seen.append(obs)
-        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
-        if terminated or truncated:
-            obs, _ = env.reset(seed=i + 1)
-    env.close()
-    return np.asarray(seen, np.float32)
-
-
-def make_actor(preset, hot=False, **kw):
-    torch.manual_seed(zlib.crc32(repr((preset, hot, sorted(kw.items()))).encode()))  # stable across processes
-    cfg = preset_config(preset, obs_dim=OBS_DIM, act_dim=ACT_DIM, hidden=(64, 64), **kw)
-    actor = build_actor(cfg)
-    if hot:  # stronger weights: more spikes and larger states than at initialisation
-        for layer in actor.layers:
-            layer.ff.weight.data *= 3
-    rng = np.random.default_rng(0)
-    actor.obs_norm.update(rng.normal(0.5, 2.0, (500, OBS_DIM)) * rng.uniform(0.1, 3, OBS_DIM))
-    return actor.eval()
-
-
-def observations(netlist: Netlist, hopper: np.ndarray, n_random=2000, seed=0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    d = netlist.obs_dim
-    parts = [rng.normal(0, 1, (n_random // 2, d)), rng.normal(0.5, 8, (n_random // 2, d)), hopper]
-    # extreme values, alone in a row and scattered among ordinary values
-    specials = np.array([1e6, -1e6, np.inf, -np.inf, 0.0, -0.0, 3.4028235e38, -3.4028235e38, 1e-45, -1e-45, 1e-30])
-    parts.append(np.repeat(specials[:, None], d, 1))
-    mixed = rng.normal(0, 2, (300, d))
-    mask = rng.random(mixed.shape) < 0.3
-    mixed[mask] = rng.choice(specials, mask.sum())
-    parts.append(mixed)
-    # the quantizer's clip boundary t = +-q_max and round-half-even points t = k + 1/2, with float32 neighbours
-    g, h = netlist.observation.gain.astype(np.float64), netlist.observation.offset.astype(np.float64)
-    q = netlist.observation.q_max
-    for target in (q, -q, q - 0.5, -q + 0.5, 0.5, -0.5, 1.5, 100.5, -37.5):
-        x0 = ((target - h) / g).astype(np.float32)
-        rows = [x0]
-        for direction in (np.inf, -np.inf):
-            x = x0
-            for _ in range(2):
-                x = np.nextafter(x, np.float32(direction))
-                rows.append(x)
-        parts.append(np.stack(rows))
-    return np.concatenate([np.asarray(p, np.float32) for p in parts]).astype(np.float32)
 
 
 def expected_outputs(netlist: Netlist, res) -> dict:
@@ -138,15 +76,6 @@ def assert_bit_exact(netlist: Netlist, obs: np.ndarray, model: onnx.ModelProto |
     return want
 
 
-CASES = [
-    ("lisan", {}), ("popsan", {}), ("popsan-sr", {}), ("popsan-li", {}), ("popsan-ref", {}),
-    ("lisan", {"lateral": "band", "lateral_k": 4}), ("lisan", {"coding": "pop"}), ("popsan", {"coding": "pop"}),
-    ("popsan-sr", {"hot": True}), ("lisan", {"hot": True, "lateral": "band", "lateral_k": 8}),
-    ("popsan", {"obs_norm": False}), ("lisan", {"timesteps": 1, "coding": "pop", "hot": True}),
-    ("popsan-sr", {"timesteps": 8, "hot": True}),
-]
-
-
 @pytest.mark.parametrize("bits", [8, 4])
 @pytest.mark.parametrize("preset,kw", CASES, ids=[f"{p}-{'-'.join(f'{k}={v}' for k, v in kw.items())}"
                                                   for p, kw in CASES])
@@ -177,14 +106,6 @@ def test_batch_of_one_and_model_without_debug_outputs(hopper_obs):
         res = engine.run(obs)
         assert np.array_equal(action, res.action) and np.array_equal(action_int, res.action_int)
         assert np.array_equal(engine.act(obs), action[0])
-
-
-def saturating(net: Netlist, extra_shift: int, **changes) -> Netlist:
-    """The same netlist with a larger weight exponent in the first layer: its current hits +-(2^19 - 1)."""
-    # meta={}: a fresh cache of saturation_reachable for the changed layer
-    first = dataclasses.replace(net.layers[0], weight_shift=net.layers[0].weight_shift + extra_shift, meta={},
-                                **changes)
-    return dataclasses.replace(net, layers=(first, *net.layers[1:]))
 
 
 @pytest.mark.parametrize("preset,changes,clips", [
