@@ -59,6 +59,15 @@ def add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return parser
 
 
+def command_parser(prog: str, description: str, *example_lines: str) -> OneLineErrorParser:
+    """A command's parser: one-line errors, the description, `examples:` (one command a line) as the epilog,
+    `(default: X)` where it says something (HelpFormatter), and --version."""
+    parser = OneLineErrorParser(prog=prog, description=description, epilog=examples(*example_lines),
+                                formatter_class=HelpFormatter)
+    add_version(parser)
+    return parser
+
+
 @contextlib.contextmanager
 def flag_hints(hints: Mapping[type[LisanError], Callable[[LisanError], str]]) -> Iterator[None]:
     """Inside: a library error of a type in `hints` is raised again as `hints[type](exc)`, one line that adds

@@ -15,20 +15,18 @@ from lisan_deploy.netlist import read_netlist
 from lisan_deploy.runtime.energy_report import energy_report, format_report, plot_energy
 from lisan_deploy.runtime.mcap_read import read_run_log
 
-from . import HelpFormatter, OneLineErrorParser, add_version, examples, real, run_main
+from . import command_parser, real, run_main
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-energy",
-        description="Per-layer SynOps, neuron updates and energy per inference of a lisan-netlist, beside the dense "
-                    "ANN of the same layer sizes. Without --log: the calibration estimate stored in the netlist. "
-                    "With --log: measured from the spikes of a closed-loop run (the figure to believe).",
-        epilog=examples("lisan-energy model.int8.netlist.json                   # the calibration estimate",
-                        "lisan-energy model.int8.netlist.json --log run.mcap --plot energy.png   # measured",
-                        "lisan-energy model.int8.netlist.json --energy-model chip.json --json"),
-        formatter_class=HelpFormatter)
-    add_version(p)
+    p = command_parser(
+        "lisan-energy",
+        "Per-layer SynOps, neuron updates and energy per inference of a lisan-netlist, beside the dense "
+        "ANN of the same layer sizes. Without --log: the calibration estimate stored in the netlist. "
+        "With --log: measured from the spikes of a closed-loop run (the figure to believe).",
+        "lisan-energy model.int8.netlist.json                   # the calibration estimate",
+        "lisan-energy model.int8.netlist.json --log run.mcap --plot energy.png   # measured",
+        "lisan-energy model.int8.netlist.json --energy-model chip.json --json")
     p.add_argument("netlist", help="netlist JSON written by lisan-export")
     p.add_argument("--log", default=None, help="MCAP log of a lisan-run of this netlist: measure from its spikes")
     p.add_argument("--energy-model", "--model", dest="model", default="horowitz45-int",

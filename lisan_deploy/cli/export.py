@@ -7,24 +7,22 @@ import argparse
 import sys
 from typing import Sequence
 
-from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed, weight_bits
+from . import command_parser, count, run_main, seed, weight_bits
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint.arith import MAX_WEIGHT_BITS, MIN_WEIGHT_BITS
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-export",
-        description="Convert a lisan-deploy actor checkpoint into a fixed-point spiking netlist (JSON) and an "
-                    "integer ONNX model (--int8 or --bits N), or into a float ONNX model (no --int8/--bits). "
-                    "A DAN actor (an MLP) exports to float ONNX only.",
-        epilog=examples("lisan-export runs/lisan-hopper/best.pt --int8        # netlist + integer ONNX, 8-bit weights",
-                        "lisan-export runs/lisan-hopper/best.pt --bits 4 --out out",
-                        "lisan-export runs/lisan-hopper/best.pt               # float ONNX of the float actor",
-                        "lisan-export examples/hopper-dan/actor.pt            # a DAN (MLP) actor: float ONNX only",
-                        "lisan-export runs/lisan-hopper/best.pt --int8 --force   # replace an earlier export"),
-        formatter_class=HelpFormatter)
-    add_version(p)
+    p = command_parser(
+        "lisan-export",
+        "Convert a lisan-deploy actor checkpoint into a fixed-point spiking netlist (JSON) and an "
+        "integer ONNX model (--int8 or --bits N), or into a float ONNX model (no --int8/--bits). "
+        "A DAN actor (an MLP) exports to float ONNX only.",
+        "lisan-export runs/lisan-hopper/best.pt --int8        # netlist + integer ONNX, 8-bit weights",
+        "lisan-export runs/lisan-hopper/best.pt --bits 4 --out out",
+        "lisan-export runs/lisan-hopper/best.pt               # float ONNX of the float actor",
+        "lisan-export examples/hopper-dan/actor.pt            # a DAN (MLP) actor: float ONNX only",
+        "lisan-export runs/lisan-hopper/best.pt --int8 --force   # replace an earlier export")
     p.add_argument("checkpoint", help="actor checkpoint written by lisan-train or lisan-import (.pt)")
     p.add_argument("--int8", action="store_true", help="export the fixed-point model with 8-bit weights")
     p.add_argument("--bits", type=weight_bits, default=None,

@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from . import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
+from . import HelpFormatter, command_parser, examples, run_main
 from lisan_deploy.errors import LisanError
 
 # What a pickled numpy array (or a list of them) needs, in numpy 1 and numpy 2 spellings.
@@ -68,12 +68,11 @@ def load_stats(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(prog="lisan-import",
-                                description="Convert an actor trained elsewhere into a lisan-deploy checkpoint.",
-                                epilog=examples("lisan-import popsan actor_state_dict.pt --stats obs.json "
-                                                "--env halfcheetah --out popsan.pt"),
-                                formatter_class=HelpFormatter)
-    add_version(p)
+    p = command_parser(
+        "lisan-import",
+        "Convert an actor trained elsewhere into a lisan-deploy checkpoint.",
+        "lisan-import popsan actor_state_dict.pt --stats obs.json "
+        "--env halfcheetah --out popsan.pt")
     sub = p.add_subparsers(dest="source", required=True)
     ps = sub.add_parser("popsan", help="PopSAN's public code (preset popsan-ref)",
                         description="Convert a PopSAN actor state dict and its observation statistics.",

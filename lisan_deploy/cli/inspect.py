@@ -10,19 +10,17 @@ from typing import Sequence
 import numpy as np
 
 from lisan_deploy.atomic import check_writable
-from . import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
+from . import command_parser, run_main
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-inspect",
-        description="Summarise a lisan-run MCAP log: channels, message counts, schemas, time span, compression, "
-                    "completeness, episode returns, firing rate per layer, SynOps and energy per episode.",
-        epilog=examples("lisan-inspect runs/model.int8/run-s0-numpy.mcap",
-                        "lisan-inspect run.mcap --topic /episode           # one JSON line per message",
-                        "lisan-inspect run.mcap --plot inspect.png"),
-        formatter_class=HelpFormatter)
-    add_version(p)
+    p = command_parser(
+        "lisan-inspect",
+        "Summarise a lisan-run MCAP log: channels, message counts, schemas, time span, compression, "
+        "completeness, episode returns, firing rate per layer, SynOps and energy per episode.",
+        "lisan-inspect runs/model.int8/run-s0-numpy.mcap",
+        "lisan-inspect run.mcap --topic /episode           # one JSON line per message",
+        "lisan-inspect run.mcap --plot inspect.png")
     p.add_argument("log", help="MCAP file written by lisan-run (any other MCAP file: a generic summary)")
     p.add_argument("--topic", default=None, help="print this channel's messages as JSON lines (like `mcap cat`)")
     p.add_argument("--plot", default=None, help="write a PNG of actions, rewards and firing rates over time")

@@ -9,21 +9,19 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from lisan_deploy.cli import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
+from lisan_deploy.cli import HelpFormatter, command_parser, examples, run_main
 from lisan_deploy.errors import LisanError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-netlist",
-        description="Check a lisan-netlist (schema, semantics, content hash) or accept an intended hand edit by "
-                    "recomputing its content hash. Every loader (lisan-run, lisan-energy, lisan-verify) runs the "
-                    "same checks.",
-        epilog=examples("lisan-netlist check model.int8.netlist.json           # exit 1 and one line per problem",
-                        "lisan-netlist rehash model.int8.netlist.json --force   # after an intended edit, in place",
-                        "lisan-netlist rehash edited.netlist.json --out model.edited.netlist.json"),
-        formatter_class=HelpFormatter)
-    add_version(p)
+    p = command_parser(
+        "lisan-netlist",
+        "Check a lisan-netlist (schema, semantics, content hash) or accept an intended hand edit by "
+        "recomputing its content hash. Every loader (lisan-run, lisan-energy, lisan-verify) runs the "
+        "same checks.",
+        "lisan-netlist check model.int8.netlist.json           # exit 1 and one line per problem",
+        "lisan-netlist rehash model.int8.netlist.json --force   # after an intended edit, in place",
+        "lisan-netlist rehash edited.netlist.json --out model.edited.netlist.json")
     sub = p.add_subparsers(dest="command", required=True, metavar="{check,rehash}")
     c = sub.add_parser("check", help="list every problem of a netlist, one line each (exit 1 if any)",
                        formatter_class=HelpFormatter,

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Sequence
 
 from lisan_deploy.atomic import make_folder, write_text_atomic
-from . import HelpFormatter, OneLineErrorParser, add_version, examples, run_main
+from . import command_parser, run_main
 from lisan_deploy.errors import LisanError
 
 MARKER = ".lisan-report"  # a folder holding it is a report's: its files are rewritten without --force
@@ -16,22 +16,20 @@ OUTPUTS = ("table2.md", "table2.csv", "curves.png", "codings.png", "neurons.png"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-report",
-        description="Report a lisan-sweep: Table 2 as the LISAN paper defines it (per model and environment, the "
-                    "maximum over evaluations of the return averaged over seeds; and each seed's best, mean +- std) "
-                    "as Markdown and CSV, the spiking actors' output population (silent and saturated neurons, "
-                    "evaluations at which it was dead) in the Markdown, learning curves with a std band per "
-                    "environment (Fig. 4), the input "
-                    "codings where the grid has a coding axis (Fig. 5), and Fig. 2 (LIF against LISN dynamics). "
-                    "Reports a sweep still running over the steps all its seeds have reached.",
-        epilog=examples("lisan-report runs/table2                  # into runs/table2/report/",
-                        "lisan-report runs/table2 --out docs/table2",
-                        "lisan-report runs/table2 --finished      # a running sweep: finished trials only",
-                        "lisan-report runs/lisan-hopper-10        # a lisan-train --seeds group: one model, its seeds",
-                        "lisan-report --neurons fig2.png           # Fig. 2 alone: no sweep needed"),
-        formatter_class=HelpFormatter)
-    add_version(p)
+    p = command_parser(
+        "lisan-report",
+        "Report a lisan-sweep: Table 2 as the LISAN paper defines it (per model and environment, the "
+        "maximum over evaluations of the return averaged over seeds; and each seed's best, mean +- std) "
+        "as Markdown and CSV, the spiking actors' output population (silent and saturated neurons, "
+        "evaluations at which it was dead) in the Markdown, learning curves with a std band per "
+        "environment (Fig. 4), the input codings where the grid has a coding axis (Fig. 5), and Fig. 2 "
+        "(LIF against LISN dynamics). "
+        "Reports a sweep still running over the steps all its seeds have reached.",
+        "lisan-report runs/table2                  # into runs/table2/report/",
+        "lisan-report runs/table2 --out docs/table2",
+        "lisan-report runs/table2 --finished      # a running sweep: finished trials only",
+        "lisan-report runs/lisan-hopper-10        # a lisan-train --seeds group: one model, its seeds",
+        "lisan-report --neurons fig2.png           # Fig. 2 alone: no sweep needed")
     p.add_argument("sweep_dir", nargs="?", help="a lisan-sweep directory, or a lisan-train --seeds group folder "
                                                  "(group.json and s<seed>/ run folders: one model's seeds)")
     p.add_argument("--out", default=None, help="folder for the report (default SWEEP_DIR/report)")

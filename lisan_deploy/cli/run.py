@@ -9,22 +9,19 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, run_main, seed
+from . import command_parser, count, run_main, seed
 from lisan_deploy.config import Backend
 from lisan_deploy.energy import ENERGY_MODELS
 from lisan_deploy.errors import LisanError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-run",
-        description="Run a lisan-netlist in closed loop on a Gymnasium MuJoCo task with the pure-numpy integer "
-                    "engine (or its integer ONNX model) and log every step, spike raster and episode to MCAP.",
-        epilog=examples(
-            "lisan-run model.int8.netlist.json --env hopper --episodes 10 --seed 0   # numpy engine, MCAP log",
-            "lisan-run model.int8.netlist.json --backend onnx --log run.mcap --force  # the integer ONNX model"),
-        formatter_class=HelpFormatter)
-    add_version(p)
+    p = command_parser(
+        "lisan-run",
+        "Run a lisan-netlist in closed loop on a Gymnasium MuJoCo task with the pure-numpy integer "
+        "engine (or its integer ONNX model) and log every step, spike raster and episode to MCAP.",
+        "lisan-run model.int8.netlist.json --env hopper --episodes 10 --seed 0   # numpy engine, MCAP log",
+        "lisan-run model.int8.netlist.json --backend onnx --log run.mcap --force  # the integer ONNX model")
     p.add_argument("netlist", help="netlist JSON written by lisan-export --int8")
     p.add_argument("--env", default=None, help="environment (short name or Gymnasium id); default: the netlist's")
     p.add_argument("--any-env-version", action="store_true",

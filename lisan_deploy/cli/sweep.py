@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from . import HelpFormatter, OneLineErrorParser, add_version, count, examples, flag_hints, real, run_main
+from . import command_parser, count, flag_hints, real, run_main
 from lisan_deploy.errors import LisanError, shorten
 
 from . import parse_seeds
@@ -21,19 +21,16 @@ from lisan_deploy.training.sweep import (Grid, NoSweepYet, OtherSeedBatching, Ot
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-sweep",
-        description="Train a grid of lisan-train runs (environments x presets x seeds x any other flag) on Ray: "
-                    "one trial per core of a local Ray by default, or on an existing Ray cluster. Each trial is a "
-                    "lisan-train run directory SWEEP_DIR/<env>/<model>/s<seed>. Started again on the same "
-                    "directory, the sweep skips finished trials and resumes interrupted ones from resume.pt.",
-        epilog=examples(
-            "lisan-sweep runs/table2 --env hopper --preset lisan popsan dan --seeds 0-1 --set steps=300000",
-            "lisan-sweep runs/codings --env hopper --preset lisan --seeds 0-4 --axis coding=pop-det,pop-poisson",
-            "lisan-sweep runs/table2 --grid examples/sweeps/table2-hopper.toml",
-            "lisan-sweep runs/table2                       # continue the sweep stored there"),
-        formatter_class=HelpFormatter)
-    add_version(p)
+    p = command_parser(
+        "lisan-sweep",
+        "Train a grid of lisan-train runs (environments x presets x seeds x any other flag) on Ray: "
+        "one trial per core of a local Ray by default, or on an existing Ray cluster. Each trial is a "
+        "lisan-train run directory SWEEP_DIR/<env>/<model>/s<seed>. Started again on the same "
+        "directory, the sweep skips finished trials and resumes interrupted ones from resume.pt.",
+        "lisan-sweep runs/table2 --env hopper --preset lisan popsan dan --seeds 0-1 --set steps=300000",
+        "lisan-sweep runs/codings --env hopper --preset lisan --seeds 0-4 --axis coding=pop-det,pop-poisson",
+        "lisan-sweep runs/table2 --grid examples/sweeps/table2-hopper.toml",
+        "lisan-sweep runs/table2                       # continue the sweep stored there")
     p.add_argument("sweep_dir", help="the sweep's directory (holds sweep.json and one run directory per trial)")
     p.add_argument("--grid", metavar="FILE", help="the grid as a TOML or JSON file (see training/sweep.py); the "
                                                   "flags below extend or override it")

@@ -13,8 +13,7 @@ from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
 from lisan_deploy.training.recipe import RECIPES
 
-from . import (HelpFormatter, OneLineErrorParser, add_version, count, examples, flag_hints, parse_seeds, run_main, seed,
-               weight_bits)
+from . import command_parser, count, flag_hints, parse_seeds, run_main, seed, weight_bits
 
 # Every option's stored default is None (or False for a switch): a value that is not None was given on
 # the command line, and the library fills in the rest (training/configure.py). Defaults are in the help.
@@ -68,17 +67,14 @@ TD3_TYPES = {"update_after": count(0), "update_every": count(1), "actor_lr_warmu
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-train",
-        description="Train a spiking actor (LISAN or a baseline) with TD3. Writes checkpoints (latest.pt, "
-                    "best.pt), a resumable training state (resume.pt) and the learning curve (curve.csv, "
-                    "curve.png) into the run directory.",
-        epilog=examples(
-            "lisan-train --env hopper --preset lisan --actor-lr 1e-4 --steps 1000000 --out runs/lisan-hopper",
-            "lisan-train --resume runs/lisan-hopper            # continue an interrupted run exactly",
-            "lisan-train --fixed-point 8 --init runs/lisan-hopper/best.pt --out runs/lisan-hopper-int8"),
-        formatter_class=HelpFormatter)
-    add_version(p)
+    p = command_parser(
+        "lisan-train",
+        "Train a spiking actor (LISAN or a baseline) with TD3. Writes checkpoints (latest.pt, "
+        "best.pt), a resumable training state (resume.pt) and the learning curve (curve.csv, "
+        "curve.png) into the run directory.",
+        "lisan-train --env hopper --preset lisan --actor-lr 1e-4 --steps 1000000 --out runs/lisan-hopper",
+        "lisan-train --resume runs/lisan-hopper            # continue an interrupted run exactly",
+        "lisan-train --fixed-point 8 --init runs/lisan-hopper/best.pt --out runs/lisan-hopper-int8")
     p.add_argument("--env", default=None,
                    help=f"environment: {', '.join(SHORT_NAMES)} or a Gymnasium id such as Pendulum-v1 "
                         "(default: hopper)")

@@ -15,20 +15,18 @@ from typing import Sequence
 from lisan_deploy.atomic import check_writable
 from lisan_deploy.errors import LisanError
 
-from . import HelpFormatter, OneLineErrorParser, add_version, examples, fraction_or_percent, real, run_main
+from . import command_parser, fraction_or_percent, real, run_main
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineErrorParser(
-        prog="lisan-verify",
-        description="Replay the observations of a lisan-run MCAP log through the float actor and report spike "
-                    "agreement per layer and per timestep, firing rates, action error and (with --closed-loop) the "
-                    "float actor's return on the same seeds. Exits 1 when a threshold is violated.",
-        epilog=examples("lisan-verify run.mcap --against model.pt --closed-loop --min-spike-agreement 0.95 "
-                        "--max-action-error 0.05",
-                        "lisan-verify run.mcap --against model.int8.onnx --plot verify.png   # exact: 100.00 %"),
-        formatter_class=HelpFormatter)
-    add_version(p)
+    p = command_parser(
+        "lisan-verify",
+        "Replay the observations of a lisan-run MCAP log through the float actor and report spike "
+        "agreement per layer and per timestep, firing rates, action error and (with --closed-loop) the "
+        "float actor's return on the same seeds. Exits 1 when a threshold is violated.",
+        "lisan-verify run.mcap --against model.pt --closed-loop --min-spike-agreement 0.95 "
+        "--max-action-error 0.05",
+        "lisan-verify run.mcap --against model.int8.onnx --plot verify.png   # exact: 100.00 %")
     p.add_argument("log", help="MCAP log written by lisan-run")
     p.add_argument("--against", required=True, help="float model: actor checkpoint (.pt) or ONNX model (.onnx)")
     p.add_argument("--min-spike-agreement", type=fraction_or_percent, default=None,
