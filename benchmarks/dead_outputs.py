@@ -111,10 +111,12 @@ def constant_output(curve_row: dict, diagnostics_row: dict | None) -> bool | Non
 
 def seed_summary(run_dir: Path, checks: list[int]) -> dict:
     """At each check step: `dead` (one action for every state), `silent_saturated` (every output neuron
-    silent or firing at every timestep: the stricter criterion), the shares behind it, and the return."""
+    silent or firing at every timestep: the stricter criterion), the shares behind it, the action's spread
+    over states (diagnostics' act_std: near 0, a population that counts as alive still gives nearly one
+    action), and the return."""
     rows = {int(r["step"]): r for r in read_rows(run_dir / "curve.csv")}
     diagnostics = {int(r["step"]): r for r in read_rows(run_dir / DIAGNOSTICS)}
-    out = {"dead": {}, "silent_saturated": {}, "return": {}, "silent": {}, "saturated": {}}
+    out = {"dead": {}, "silent_saturated": {}, "return": {}, "silent": {}, "saturated": {}, "action_std": {}}
     for step in checks:
         r = rows.get(step)
         if r is None or r["out_never"] is None:
@@ -123,6 +125,7 @@ def seed_summary(run_dir: Path, checks: list[int]) -> dict:
         out["dead"][step] = constant_output(r, diagnostics.get(step))
         out["return"][step] = r["eval_return"]
         out["silent"][step], out["saturated"][step] = r["out_never"], r["out_always"]
+        out["action_std"][step] = (diagnostics.get(step) or {}).get("act_std")
     out["best"] = max((r["eval_return"] for r in rows.values()), default=None)
     out["reached"] = max(rows, default=0)
     return out
@@ -133,7 +136,7 @@ def report(out_dir: Path, seeds: list[int], checks: list[int], flags: list[str])
     last = checks[-1]
     cell = {True: "dead", False: "alive", None: "?"}
     head = "seed  " + "  ".join(f"{c / 1000:g}k".rjust(5) for c in checks) + \
-        f"  silent/saturated@{last / 1000:g}k  return@{last / 1000:g}k      best"
+        f"  silent/saturated@{last / 1000:g}k  action std@{last / 1000:g}k  return@{last / 1000:g}k      best"
     lines = [f"{' '.join(flags) or 'lisan-train defaults'}; {len(seeds)} seeds",
              "dead: every output neuron's spike count the same for every state (one action whatever the state)",
              head]
@@ -141,8 +144,10 @@ def report(out_dir: Path, seeds: list[int], checks: list[int], flags: list[str])
         cells = [cell[r["dead"][c]].rjust(5) if c in r["dead"] else "-".rjust(5) for c in checks]
         sat = f"{r['silent'][last]:.0%}/{r['saturated'][last]:.0%}" if last in r["silent"] else "-"
         ret = f"{r['return'][last]:.1f}" if last in r["return"] else "-"
+        spread = r["action_std"].get(last)
+        spread = "-" if spread is None else f"{spread:.4f}"
         best = f"{r['best']:.1f}" if r["best"] is not None else "-"
-        lines.append(f"{s:>4}  " + "  ".join(cells) + f"  {sat:>21}  {ret:>10}  {best:>8}")
+        lines.append(f"{s:>4}  " + "  ".join(cells) + f"  {sat:>21}  {spread:>14}  {ret:>10}  {best:>8}")
     reached = {c: sum(c in r["dead"] for r in per_seed.values()) for c in checks}
     dead = {c: sum(bool(r["dead"].get(c)) for r in per_seed.values()) for c in checks}
     strict = {c: sum(bool(r["silent_saturated"].get(c)) for r in per_seed.values()) for c in checks}
