@@ -15,7 +15,7 @@ from _processes import kill_family
 from lisan_deploy.errors import LisanError
 from lisan_deploy.seeds import parse_seeds
 from lisan_deploy.training.sweep import (Grid, NoSweepYet, OtherSeedBatching, OtherTrials, check_trials, open_sweep,
-                                        read_status, save_sweep)
+                                        read_status, save_sweep, Trial)
 
 
 def grid(**kw):
@@ -271,3 +271,15 @@ def test_a_trial_killed_after_its_last_evaluation_is_done_with_its_curves_figure
     assert {k: again[k] for k in ("state", "step", "total", "last", "best")} == {
         "state": "done", "step": 400, "total": 400, "last": returns[-1], "best": max(returns)}
     assert (run_dir / "latest.pt").stat().st_mtime_ns == latest  # nothing trained again
+
+
+def test_a_sweep_file_that_stores_trials_as_arguments_reads_as_the_same_request():
+    """sweep.json files whose trials hold lisan-train arguments (`argv`) give the trials their settings."""
+    old = {"env": "hopper", "preset": "lisan", "seed": 3, "axes": [],
+           "argv": ["--steps", "300000", "--actor-lr", "0.0001", "--hidden", "64", "32", "--no-obs-norm"]}
+    new = dict(old, settings=[["steps", 300000], ["actor-lr", 1e-4], ["hidden", [64, 32]], ["no-obs-norm", True]])
+    del new["argv"]
+    assert Trial.from_dict(old).request() == Trial.from_dict(new).request()
+    request = Trial.from_dict(old).request()
+    assert (request.total_steps, request.td3, request.actor, request.obs_norm, request.seed) == (
+        300000, {"actor_lr": 1e-4}, {"hidden": (64, 32)}, False, 3)
