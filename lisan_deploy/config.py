@@ -193,6 +193,7 @@ PRESETS: dict[str, dict] = {
 # on Hopper; with the warm-up in none of seeds 0-4 (docs/dead-outputs.md). `actor_lr_warmup=0`
 # restores TD3's.
 SPIKING_TD3_DEFAULTS = {"actor_lr": 1e-4, "actor_lr_warmup": 10_000}
+DEFAULT_STEPS = 1_000_000  # environment steps of a new training run
 
 
 def td3_defaults(actor: ActorConfig) -> dict:

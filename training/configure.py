@@ -16,14 +16,13 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Mapping
 
-from lisan_deploy.config import ActorConfig, TD3Config, preset_config, td3_defaults
+from lisan_deploy.config import DEFAULT_STEPS, ActorConfig, TD3Config, preset_config, td3_defaults
 from lisan_deploy.envs import resolve_env_id
 from lisan_deploy.errors import LisanError
 
 from .recipe import Recipe
 from .train import LoopConfig, RunConfig
 
-DEFAULT_STEPS = 1_000_000
 LOOP_FIELDS = ("eval_every", "eval_episodes", "eval_max_steps", "threads")
 # Actor fields a request may set over its preset (the rest follow from the environment or the preset).
 ACTOR_FIELDS = ("hidden", "coding", "encoder_pop", "decoder_pop", "timesteps", "threshold", "current_decay",

@@ -87,10 +87,7 @@ class Trial:
         """The trial's TrainRequest (training/configure.py)."""
         from .configure import request_from_settings
 
-        try:
-            return request_from_settings(self.env, self.preset, self.seed, dict(self.settings))
-        except LisanError as exc:
-            raise LisanError(f"trial {self.name}: {exc}") from None
+        return request_from_settings(self.env, self.preset, self.seed, dict(self.settings))
 
     def to_dict(self) -> dict:
         return {"name": self.name, "env": self.env, "preset": self.preset, "seed": self.seed, "model": self.model,

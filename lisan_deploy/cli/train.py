@@ -7,7 +7,7 @@ import dataclasses
 import sys
 from typing import Sequence
 
-from lisan_deploy.config import (CODINGS, LATERALS, PRESETS, RESETS, SPIKING_TD3_DEFAULTS, SURROGATES,
+from lisan_deploy.config import (CODINGS, DEFAULT_STEPS, LATERALS, PRESETS, RESETS, SPIKING_TD3_DEFAULTS, SURROGATES,
                                  FineTuneMethod, TD3Config)
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
@@ -17,7 +17,6 @@ from . import command_parser, count, flag_hints, parse_seeds, run_main, seed, we
 
 # Every option's stored default is None (or False for a switch): a value that is not None was given on
 # the command line, and the library fills in the rest (training/configure.py). Defaults are in the help.
-DEFAULT_STEPS = 1_000_000
 # Fine-tuning starts from a trained actor: small steps, no random-action phase.
 FINE_TUNE_DEFAULTS = {"actor_lr": 1e-5, "start_steps": 0, "expl_noise": 0.1, "actor_lr_warmup": 0,
                       "poisson_anneal": 0}
@@ -194,18 +193,21 @@ def run_name(args) -> str:
     return f"{args.preset or 'lisan'}-{args.env or 'hopper'}"
 
 
+def given_values(args, names) -> dict:
+    """{name: value} of the options among `names` that were given (not None)."""
+    return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+
+
 def request(args, seed_: int):
     """The TrainRequest of the flags given."""
-    from lisan_deploy.training.configure import TrainRequest
+    from lisan_deploy.training.configure import LOOP_FIELDS, TrainRequest
 
-    chosen = lambda names: {n: getattr(args, n) for n in names if getattr(args, n) is not None}  # noqa: E731
-    actor = chosen(ACTOR_FLAGS)
+    actor = given_values(args, ACTOR_FLAGS)
     if "hidden" in actor:
         actor["hidden"] = tuple(actor["hidden"])
     return TrainRequest(env=args.env or "hopper", preset=args.preset or "lisan", recipe=args.recipe or "paper",
                         seed=seed_, total_steps=args.steps, obs_norm=not args.no_obs_norm, actor=actor,
-                        td3=chosen(TD3_HELP), loop=chosen(("eval_every", "eval_episodes", "eval_max_steps",
-                                                           "threads")))
+                        td3=given_values(args, TD3_HELP), loop=given_values(args, LOOP_FIELDS))
 
 
 def run_config(req):
@@ -249,6 +251,7 @@ def start_fine_tune(args, given: dict[str, str]):
     from lisan_deploy.config import FineTuneConfig
     from lisan_deploy.envs import resolve_env_id
     from lisan_deploy.training.finetune import check_fine_tunable, load_source
+    from lisan_deploy.training.configure import LOOP_FIELDS
     from lisan_deploy.training.train import LoopConfig, RunConfig, start_run
 
     if args.fixed_point is None or args.init is None:
@@ -261,14 +264,12 @@ def start_fine_tune(args, given: dict[str, str]):
     check_fine_tunable(source.actor, args.init)
     if args.env is not None and resolve_env_id(args.env) != source.env_id:
         raise LisanError(f"{args.init} was trained on {source.env_id}, not {resolve_env_id(args.env)}")
-    td3 = dict(FINE_TUNE_DEFAULTS, **{f: getattr(args, f) for f in TD3_HELP if getattr(args, f) is not None})
+    td3 = dict(FINE_TUNE_DEFAULTS, **given_values(args, TD3_HELP))
     if source.td3 is not None:  # the run's critics continue as they are, its buffer travels whole
         td3["critic_hidden"] = tuple(source.td3["critic_hidden"])
         td3["buffer_size"] = max(td3.get("buffer_size", TD3Config.buffer_size), int(source.td3["buffer_size"]))
-    loop = {k: getattr(args, k) for k in ("eval_every", "eval_episodes", "eval_max_steps", "threads")
-            if getattr(args, k) is not None}
     loop = LoopConfig(env=source.env_id, total_steps=100_000 if args.steps is None else args.steps,
-                      seed=args.seed or 0, **loop)
+                      seed=args.seed or 0, **given_values(args, LOOP_FIELDS))
     ft = FineTuneConfig(bits=args.fixed_point, method=args.fine_tune or FineTuneMethod.DISTILL.value,
                         source=str(args.init),
                         critic_warmup=10_000 if args.critic_warmup is None else args.critic_warmup)
