@@ -2,8 +2,8 @@
 
 Trains N seeds of one lisan-train configuration to --steps (default 40k: the deaths in the Table 2
 record happen between steps 20k and 30k) and reports, per seed, whether the output population is dead
-at each --check step (every output neuron silent or firing at every timestep on the last 1,000 stored
-observations: out_never + out_always = 1 in curve.csv), the return there and the best return.
+at each --check step (an action dimension whose every output neuron has one spike count for every one of
+the last 1,000 stored observations: out_dead_actions in curve.csv), the return there and the best return.
 Every 500 steps each seed also records training/diagnostics.py's measurements (surrogate mass,
 voltages, drive, decoder weights, gradients, the critic's action gradient) in diagnostics.csv.
 
@@ -98,15 +98,55 @@ def train_seed(run_dir: str, seed: int, flags: list[str], steps: int, observe_ev
     return seed
 
 
-def constant_output(curve_row: dict, diagnostics_row: dict | None) -> bool | None:
-    """Whether every output neuron's spike count is the same for every state (the actor gives one
-    action): curve.csv's out_constant, else diagnostics.csv's, else its action std of exactly 0."""
-    for row, column in ((curve_row, "out_constant"), (diagnostics_row, "out_constant")):
-        if row is not None and row.get(column) is not None:
-            return row[column] >= DEAD
-    if diagnostics_row is not None and diagnostics_row.get("act_std") is not None:
-        return diagnostics_row["act_std"] == 0.0
+def dead_action_count(curve_row: dict, diagnostics_row: dict | None, act_dim: int, pop: int) -> int | None:
+    """How many action dimensions have a dead population (every neuron one spike count for every
+    state: that joint never moves; evaluate.OutputHealth) at one evaluation, or None where the record
+    cannot say. From curve.csv's or diagnostics.csv's out_dead_actions; for records without it, exact
+    where the number of constant neurons decides (all constant: every action dead; fewer than one
+    population of `pop`: none), else its action std of exactly 0 (every action dead)."""
+    for row in (curve_row, diagnostics_row):
+        if row is not None and row.get("out_dead_actions") is not None:
+            return int(row["out_dead_actions"])
+    for row in (curve_row, diagnostics_row):
+        if row is not None and row.get("out_constant") is not None:
+            if row["out_constant"] >= DEAD:
+                return act_dim
+            if round(row["out_constant"] * act_dim * pop) < pop:  # the share is stored to 4 digits
+                return 0
+    if diagnostics_row is not None and diagnostics_row.get("act_std") == 0.0:
+        return act_dim
     return None
+
+
+ROLLOUT_MARK = "*"  # a cell judged on the actor's own rollout, not on the stored observations
+
+
+def dead_actions_of_run(run_dir: Path) -> tuple[int, bool] | None:
+    """A run's dead action dimensions at its last evaluation, for records that predate out_dead_actions,
+    and whether they were judged on a rollout. As training judges them (the last 1,000 stored
+    observations) where resume.pt's replay buffer is of latest.pt's step; else on 1,000 steps of
+    latest.pt's own deterministic actions. None without latest.pt."""
+    import torch
+
+    from lisan_deploy.training.buffer import ReplayBuffer
+    from lisan_deploy.training.checkpoint import load_actor
+    from lisan_deploy.training.evaluate import DEAD_SAMPLE, output_saturation
+    from output_voltages import visited_observations
+
+    if not (run_dir / "latest.pt").is_file():
+        return None
+    actor, ckpt = load_actor(str(run_dir / "latest.pt"))
+    actor.eval()
+    state = torch.load(run_dir / "resume.pt", map_location="cpu", weights_only=True) \
+        if (run_dir / "resume.pt").is_file() else {}
+    if state.get("step") == ckpt["step"]:
+        saved = state["buffer"]
+        buffer = ReplayBuffer(saved["obs"].shape[1], saved["act"].shape[1], saved["capacity"])
+        buffer.load_state_dict(saved)
+        return output_saturation(actor, buffer.recent_obs(DEAD_SAMPLE)).dead_actions, False
+    with torch.random.fork_rng():
+        obs = visited_observations(actor, ckpt["env_id"], DEAD_SAMPLE, seed=1)
+    return output_saturation(actor, obs).dead_actions, True
 
 
 def seed_summary(run_dir: Path, checks: list[int]) -> dict:
@@ -116,13 +156,23 @@ def seed_summary(run_dir: Path, checks: list[int]) -> dict:
     action), and the return."""
     rows = {int(r["step"]): r for r in read_rows(run_dir / "curve.csv")}
     diagnostics = {int(r["step"]): r for r in read_rows(run_dir / DIAGNOSTICS)}
-    out = {"dead": {}, "silent_saturated": {}, "return": {}, "silent": {}, "saturated": {}, "action_std": {}}
+    actor = json.loads((run_dir / "run.json").read_text())["actor"]
+    out = {"dead": {}, "dead_actions": {}, "silent_saturated": {}, "return": {}, "silent": {}, "saturated": {},
+           "action_std": {}, "on_rollout": []}
     for step in checks:
         r = rows.get(step)
         if r is None or r["out_never"] is None:
             continue
+        dead_actions = dead_action_count(r, diagnostics.get(step), actor["act_dim"], actor["decoder_pop"])
+        if dead_actions is None and step == max(rows):
+            judged = dead_actions_of_run(run_dir)
+            if judged is not None:
+                dead_actions = judged[0]
+                if judged[1]:
+                    out["on_rollout"].append(step)
         out["silent_saturated"][step] = r["out_never"] + r["out_always"] >= DEAD
-        out["dead"][step] = constant_output(r, diagnostics.get(step))
+        out["dead_actions"][step] = dead_actions
+        out["dead"][step] = None if dead_actions is None else dead_actions > 0
         out["return"][step] = r["eval_return"]
         out["silent"][step], out["saturated"][step] = r["out_never"], r["out_always"]
         out["action_std"][step] = (diagnostics.get(step) or {}).get("act_std")
@@ -131,17 +181,23 @@ def seed_summary(run_dir: Path, checks: list[int]) -> dict:
     return out
 
 
+def dead_cell(dead_actions: int | None, on_rollout: bool) -> str:
+    cell = "?" if dead_actions is None else "alive" if dead_actions == 0 else f"dead ({dead_actions})"
+    return (cell + (ROLLOUT_MARK if on_rollout else " ")).rjust(9)
+
+
 def report(out_dir: Path, seeds: list[int], checks: list[int], flags: list[str]) -> tuple[str, dict]:
     per_seed = {s: seed_summary(out_dir / f"s{s}", checks) for s in seeds}
     last = checks[-1]
-    cell = {True: "dead", False: "alive", None: "?"}
-    head = "seed  " + "  ".join(f"{c / 1000:g}k".rjust(5) for c in checks) + \
+    head = "seed  " + "  ".join(f"{c / 1000:g}k ".rjust(9) for c in checks) + \
         f"  silent/saturated@{last / 1000:g}k  action std@{last / 1000:g}k  return@{last / 1000:g}k      best"
     lines = [f"{' '.join(flags) or 'lisan-train defaults'}; {len(seeds)} seeds",
-             "dead: every output neuron's spike count the same for every state (one action whatever the state)",
+             "dead: an action dimension whose every output neuron has one spike count for every state "
+             "(that joint never moves; the number of dead actions in brackets)",
              head]
     for s, r in per_seed.items():
-        cells = [cell[r["dead"][c]].rjust(5) if c in r["dead"] else "-".rjust(5) for c in checks]
+        cells = [dead_cell(r["dead_actions"][c], c in r["on_rollout"]) if c in r["dead"] else "-".rjust(9)
+                 for c in checks]
         sat = f"{r['silent'][last]:.0%}/{r['saturated'][last]:.0%}" if last in r["silent"] else "-"
         ret = f"{r['return'][last]:.1f}" if last in r["return"] else "-"
         spread = r["action_std"].get(last)
@@ -151,7 +207,12 @@ def report(out_dir: Path, seeds: list[int], checks: list[int], flags: list[str])
     reached = {c: sum(c in r["dead"] for r in per_seed.values()) for c in checks}
     dead = {c: sum(bool(r["dead"].get(c)) for r in per_seed.values()) for c in checks}
     strict = {c: sum(bool(r["silent_saturated"].get(c)) for r in per_seed.values()) for c in checks}
-    lines.append("dead: " + ", ".join(f"{dead[c]} of {reached[c]} at {c / 1000:g}k" for c in checks))
+    unknown = {c: sum(c in r["dead"] and r["dead"][c] is None for r in per_seed.values()) for c in checks}
+    lines.append("dead: " + ", ".join(f"{dead[c]} of {reached[c]} at {c / 1000:g}k"
+                                      + (f" ({unknown[c]} unknown)" if unknown[c] else "") for c in checks))
+    if any(r["on_rollout"] for r in per_seed.values()):
+        lines.append(f"{ROLLOUT_MARK} judged from latest.pt on {1000:,} steps of its own deterministic actions "
+                     "(a record without out_dead_actions and without the replay buffer of that step)")
     lines.append("every output neuron silent or firing at every timestep: " +
                  ", ".join(f"{strict[c]} of {reached[c]} at {c / 1000:g}k" for c in checks))
     done = [r for r in per_seed.values() if last in r["return"]]
@@ -165,7 +226,7 @@ def report(out_dir: Path, seeds: list[int], checks: list[int], flags: list[str])
                "seeds": {str(s): {k: ({str(c): v for c, v in r[k].items()} if isinstance(r[k], dict) else r[k])
                                   for k in r} for s, r in per_seed.items()},
                "dead": {str(c): dead[c] for c in checks}, "silent_saturated": {str(c): strict[c] for c in checks},
-               "reached": {str(c): reached[c] for c in checks}}
+               "reached": {str(c): reached[c] for c in checks}, "unknown": {str(c): unknown[c] for c in checks}}
     return "\n".join(lines), results
 
 

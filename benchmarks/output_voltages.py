@@ -1,5 +1,6 @@
 """Where a trained spiking actor's output voltages sit: their spread against the threshold, the share inside
-the surrogate window, and the share of output neurons whose spike count is the same for every state.
+the surrogate window, the share of output neurons whose spike count is the same for every state, and the
+action dimensions whose whole population is constant (evaluate.OutputHealth: that joint never moves).
 
 Each checkpoint acts in its own environment for `--steps` steps (deterministic actions, seeded resets), and
 its output layer is traced on those observations. A population whose voltages run far from the threshold
@@ -46,17 +47,19 @@ def output_voltages(path: str, steps: int, seed: int) -> dict:
     import torch
 
     from lisan_deploy.training.checkpoint import load_actor
+    from lisan_deploy.training.evaluate import population_shares
 
     actor, ckpt = load_actor(path)
     actor.eval()
     cfg = actor.config
     with torch.no_grad():
         trace = actor.trace(torch.as_tensor(visited_observations(actor, ckpt["env_id"], steps, seed)))
-    volts, counts = trace["volts"][-1], trace["spikes"][-1].sum(0)
+    volts = trace["volts"][-1]
+    health = population_shares(trace["spikes"][-1], cfg.act_dim)
     return {"checkpoint": path, "step": int(ckpt["step"]), "surrogate": cfg.surrogate.value,
             "volt_std": float(volts.std()), "volt_abs_p95": float(volts.abs().quantile(0.95)),
             "in_window": float(((volts - cfg.threshold).abs() < cfg.surrogate_window).double().mean()),
-            "constant_share": float((counts.std(0) == 0).double().mean()),
+            "constant_share": health.constant, "dead_actions": health.dead_actions,
             "hidden_volt_std": [float(v.std()) for v in trace["volts"][:-1]]}
 
 
@@ -69,9 +72,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     rows = [output_voltages(c, args.steps, args.seed) for c in args.checkpoints]
     head = f"{'checkpoint':56} {'step':>7} {'surrogate':>12} {'V std':>6} {'|V| p95':>7} {'in window':>9} " \
-           f"{'constant':>8}  hidden V std"
+           f"{'constant':>8} {'dead actions':>12}  hidden V std"
     lines = [head] + [f"{r['checkpoint'][-56:]:56} {r['step']:7d} {r['surrogate']:>12} {r['volt_std']:6.2f} "
-                      f"{r['volt_abs_p95']:7.2f} {r['in_window']:9.3f} {r['constant_share']:8.2f}  "
+                      f"{r['volt_abs_p95']:7.2f} {r['in_window']:9.3f} {r['constant_share']:8.2f} {r['dead_actions']:12d}  "
                       + "/".join(f"{v:.2f}" for v in r["hidden_volt_std"]) for r in rows]
     print_report("\n".join(lines), {"steps": args.steps, "seed": args.seed, "rows": rows}, args.json)
     return 0

@@ -109,9 +109,10 @@ class ActorConfig:
     # subtracted (soft reset), as Xylo's hidden neurons do (m = 31). 1: the paper's single spike
     # O(t) = [V(t) > Vth]. The output population fires at most one spike a step (Xylo's readout).
     hidden_max_spikes: int = 1
-    # The training gradient's shape (Surrogate's docstring). The fast sigmoid, against the dead output
-    # population (SPIKING_TD3_DEFAULTS); `rectangle` is the paper's eq. 9.
-    surrogate: Surrogate = Surrogate.FAST_SIGMOID
+    # The training gradient's shape (Surrogate's docstring): the paper's eq. 9 rectangle. The fast
+    # sigmoid's tails pass a gradient to every neuron, and under it the output voltages spread far from
+    # threshold and whole action populations die (docs/dead-outputs.md).
+    surrogate: Surrogate = Surrogate.RECTANGLE
     surrogate_window: float = 0.5
     # observation normalisation (running z-score, clipped)
     obs_norm: bool = True
@@ -236,9 +237,8 @@ PRESETS: dict[str, dict] = {
 # paper's). PopSAN's actor learning rate, and its warm-up over the first 10,000 updates: the first
 # critic's action gradient is the same for every state, and at full speed Adam drives every output
 # neuron silent or saturated within a few hundred actor steps, still dead at 40k in 6 of 10 LISAN seeds
-# on Hopper. Together with ActorConfig's fast-sigmoid surrogate, whose tails still pass a gradient to a
-# population the warm-up alone lets die later (docs/dead-outputs.md). `actor_lr_warmup=0` with
-# `surrogate="rectangle"` is the paper's training.
+# on Hopper; with the warm-up, no action of 10 LISAN seeds is dead at 40k (docs/dead-outputs.md).
+# `actor_lr_warmup=0` is the paper's training.
 SPIKING_TD3_DEFAULTS = {"actor_lr": 1e-4, "actor_lr_warmup": 10_000}
 DEFAULT_STEPS = 1_000_000  # environment steps of a new training run
 

@@ -138,5 +138,5 @@ def test_output_voltages_of_a_saturated_output_layer(tmp_path):
             actor.layers[-1].lateral_weight.zero_()
     save_torch_atomic(actor_checkpoint(actor, "Pendulum-v1", 0, 0), tmp_path / "a.pt")
     row = output_voltages.output_voltages(str(tmp_path / "a.pt"), steps=20, seed=0)
-    assert (row["in_window"], row["constant_share"]) == (0.0, 1.0)
+    assert (row["in_window"], row["constant_share"], row["dead_actions"]) == (0.0, 1.0, 1)
     assert row["volt_abs_p95"] >= 10.0 and len(row["hidden_volt_std"]) == 2

@@ -217,12 +217,12 @@ def output_after_a_coherent_critic(td3: TD3Config, updates: int = 2000, **actor)
 def test_the_spiking_default_keeps_the_output_alive_under_a_coherent_critic():
     """With the paper's training (the rectangle surrogate, full actor lr 1e-4 from the first update)
     1,000 actor steps leave every output neuron with one spike count for every state: one action
-    whatever the state. With the training defaults of a spiking actor (the fast sigmoid, the actor lr
-    warm-up) the same updates leave it alive."""
+    whatever the state. With the training defaults of a spiking actor (the actor lr warm-up) the same
+    updates leave every action alive."""
     from lisan_deploy.config import td3_defaults
 
     cfg = preset_config("lisan", obs_dim=11, act_dim=3)
     plain = output_after_a_coherent_critic(TD3Config(actor_lr=1e-4, buffer_size=100), surrogate="rectangle")
-    assert plain["out_constant"] == 1.0 and plain["act_std"] == 0.0
+    assert plain["out_constant"] == 1.0 and plain["out_dead_actions"] == 3 and plain["act_std"] == 0.0
     remedied = output_after_a_coherent_critic(TD3Config(**td3_defaults(cfg), buffer_size=100))
-    assert remedied["out_constant"] <= 0.5 and remedied["act_std"] > 0.01
+    assert remedied["out_dead_actions"] == 0 and remedied["act_std"] > 0.01

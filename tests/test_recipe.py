@@ -79,13 +79,20 @@ def test_output_saturation_counts_silent_and_always_firing_neurons():
     with torch.no_grad():
         out.ff.weight.zero_()
         out.ff.bias.copy_(torch.tensor([10.0] * 3 + [-10.0] * 5 + [0.3] * 2))  # 3 always, 5 never, 2 sometimes
-    never, always, constant = output_saturation(actor, obs)
+    health = output_saturation(actor, obs)
     # a constant input current of 0.3 (< Vth 0.5) reaches 0.3 (1 + a) > 0.5 by t = 2: those fire, not always;
-    # but with no weights every neuron's count is the same for every state: the population is dead
-    assert (never, always, constant) == (0.5, 0.3, 1.0)
+    # but with no weights every neuron's count is the same for every state: both actions are dead
+    assert (health.never, health.always, health.constant, health.dead_actions) == (0.5, 0.3, 1.0, 2)
     with torch.no_grad():
         out.ff.weight[-2:] = torch.tensor([1.0, -1.0] * 4) * 0.3  # the two "sometimes" neurons hear the state
-    assert output_saturation(actor, obs)[2] == 0.8
+    health = output_saturation(actor, obs)
+    # neurons 5-9 are the second action's population: it lives; the first action (neurons 0-4) is dead
+    assert (health.constant, health.dead_actions, health.dead) == (0.8, 1, True)
+    with torch.no_grad():
+        out.ff.bias[0] = 0.3
+        out.ff.weight[0] = torch.tensor([1.0, -1.0] * 4) * 0.3
+    health = output_saturation(actor, obs)
+    assert (health.constant, health.dead_actions, health.dead) == (0.7, 0, False)
     assert output_saturation(actor, obs[:0]) is None
     assert output_saturation(build_actor(preset_config("dan").replace(obs_dim=3, act_dim=2)), obs) is None
 

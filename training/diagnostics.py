@@ -14,6 +14,7 @@ training state (no `.grad` is written, no random generator advances, no paramete
   all the observations), `out_dead_neurons` (their sum), `out_constant` (the share of neurons whose spike
   count is the same for every observation: 1.0 is a dead population, whose actor gives one action for
   every state; a neuron that fires at 4 of 5 timesteps whatever the state is as dead as a silent one),
+  `out_dead_actions` (action dimensions whose every neuron is constant: that joint never moves),
   the mean and std of
   its voltages and of its feedforward drive W x(t) + b, and the decoder's mean |w| and |b|;
 - the action: `act_std` (the std over observations, mean over action dimensions: 0 for an actor that
@@ -33,7 +34,8 @@ import torch
 
 from .evaluate import population_shares
 
-DIAGNOSTIC_FIELDS = ("out_never", "out_always", "out_dead_neurons", "out_constant", "out_v_mean", "out_v_std",
+DIAGNOSTIC_FIELDS = ("out_never", "out_always", "out_dead_neurons", "out_constant", "out_dead_actions",
+                     "out_v_mean", "out_v_std",
                      "out_ff_mean",
                      "out_ff_std", "dec_w_abs", "dec_b_abs", "act_std", "act_at_limit", "grad_actor", "grad_out",
                      "grad_in", "dqda_norm", "dqda_agreement", "dqda_outward")
@@ -68,13 +70,13 @@ def _spike_statistics(actor, raw: torch.Tensor) -> dict[str, float]:
         out[f"l{depth}_in_window"] = float((volts - cfg.threshold).abs().lt(cfg.surrogate_window).double().mean())
         out[f"l{depth}_rate"] = float(spikes.mean())
     spikes, volts = trace["spikes"][-1], trace["volts"][-1]
-    never, always, constant = population_shares(spikes)
+    health = population_shares(spikes, cfg.act_dim)
     below = trace["spikes"][-2] if len(trace["spikes"]) > 1 else trace["encoder"]
     drive = actor.layers[-1].feedforward(below)
     actions = trace["action"]
     out.update(
-        out_never=never, out_always=always, out_constant=constant,
-        out_v_mean=float(volts.mean()), out_v_std=float(volts.std()),
+        out_never=health.never, out_always=health.always, out_constant=health.constant,
+        out_dead_actions=health.dead_actions, out_v_mean=float(volts.mean()), out_v_std=float(volts.std()),
         out_ff_mean=float(drive.mean()), out_ff_std=float(drive.std()),
         dec_w_abs=float(actor.decoder.weight.abs().mean()), dec_b_abs=float(actor.decoder.bias.abs().mean()),
         act_std=float(actions.std(dim=0).mean()) if len(actions) > 1 else 0.0,

@@ -49,25 +49,46 @@ def evaluate_policy(policy, env, episodes: int, seed: int, max_steps: int = 1000
 DEAD_SAMPLE = 1000  # the most recent stored observations the output population is judged on
 
 
+@dataclass(frozen=True)
+class OutputHealth:
+    """How much of a spiking actor's output population still carries the state, over n observations.
+
+    `never` / `always`: shares of output neurons that never fire / fire at every timestep; `constant`:
+    the share whose spike count is the same for every observation (silent and saturated ones included);
+    `dead_actions`: action dimensions whose every neuron is constant, so the actor gives that dimension
+    one value whatever the state (a joint that never moves). A constant neuron, once its voltage is far
+    from threshold, passes no rectangular surrogate gradient either, so a dead action rarely comes back.
+    """
+
+    never: float
+    always: float
+    constant: float
+    dead_actions: int
+
+    @property
+    def dead(self) -> bool:
+        """Whether any action dimension is dead: one value of it for every state."""
+        return self.dead_actions > 0
+
+
 @torch.no_grad()
-def output_saturation(actor: torch.nn.Module, obs: np.ndarray) -> tuple[float, float, float] | None:
-    """Fractions of output neurons that never fire, that fire at every timestep, and whose spike count
-    is the same for every one of `obs` (raw observations, shape (n, obs_dim)). Each kind carries no
-    state and, once its voltage is far from threshold, passes no rectangular surrogate gradient: a
-    population whose every neuron is constant gives one action for every state, and is dead. None for a
+def output_saturation(actor: torch.nn.Module, obs: np.ndarray) -> OutputHealth | None:
+    """The OutputHealth of `actor` on `obs` (raw observations, shape (n, obs_dim)); None for a
     non-spiking actor or no observations. Random generators are left as they were (a Poisson encoder
     draws here)."""
     if not hasattr(actor, "trace") or len(obs) == 0:
         return None
     with torch.random.fork_rng():
         spikes = actor.trace(torch.as_tensor(obs, dtype=torch.float32))["spikes"][-1]  # (T, n, N)
-    return population_shares(spikes)
+    return population_shares(spikes, actor.config.act_dim)
 
 
-def population_shares(spikes: torch.Tensor) -> tuple[float, float, float]:
-    """Of a layer's (T, n, N) spikes over n inputs: the shares of its N neurons that never fire, that fire
-    at every timestep, and whose spike count is the same for every input."""
+def population_shares(spikes: torch.Tensor, act_dim: int) -> OutputHealth:
+    """The OutputHealth of an output layer's (T, n, N) spikes over n inputs, its N neurons `act_dim`
+    contiguous populations (the decoder's layout)."""
     rate = spikes.mean(dim=(0, 1))
     counts = spikes.sum(0)
     constant = (counts == counts[:1]).all(0)
-    return float((rate == 0).double().mean()), float((rate == 1).double().mean()), float(constant.double().mean())
+    dead_actions = int(constant.view(act_dim, -1).all(1).sum())
+    return OutputHealth(float((rate == 0).double().mean()), float((rate == 1).double().mean()),
+                        float(constant.double().mean()), dead_actions)

@@ -52,9 +52,10 @@ EVAL_SEED_OFFSET = 10_000  # evaluation episodes use seeds seed + 10000 + i
 OBSERVE_EVERY = 500
 # out_never / out_always / out_constant: fractions of output neurons silent / firing at every timestep /
 # with the same spike count for every state, on the last 1,000 stored observations (the float actor's
-# spikes; empty for DAN): a dead output population (out_constant 1: one action for every state) shows.
+# spikes; empty for DAN); out_dead_actions: action dimensions whose whole population is constant, one
+# value for every state (evaluate.OutputHealth). A dead action shows even while the rest learns.
 CURVE_FIELDS = ("step", "episodes", "eval_return", "eval_return_std", "eval_length", "wall_s", "steps_per_s",
-                "out_never", "out_always", "out_constant")
+                "out_never", "out_always", "out_constant", "out_dead_actions")
 
 
 @dataclass
@@ -396,13 +397,15 @@ def record_evaluation(run_dir: Path, history: list[dict], ckpt: dict, result, sa
                       wall: float, best_return: float) -> float:
     """An evaluation into a run folder: its row appended to `history` and curve.csv, the checkpoint as
     latest.pt (and best.pt when it beats `best_return`). Returns the best return so far."""
-    never, always, constant = (None,) * 3 if saturation is None else (round(x, 4) for x in saturation)
+    never, always, constant, dead_actions = (None,) * 4 if saturation is None else (
+        round(saturation.never, 4), round(saturation.always, 4), round(saturation.constant, 4),
+        saturation.dead_actions)
     step = ckpt["step"]
     history.append({
         "step": step, "episodes": episodes, "eval_return": result.mean,
         "eval_return_std": result.std, "eval_length": float(result.lengths.mean()),
         "wall_s": round(wall, 2), "steps_per_s": round(step / max(wall, 1e-9), 2),
-        "out_never": never, "out_always": always, "out_constant": constant,
+        "out_never": never, "out_always": always, "out_constant": constant, "out_dead_actions": dead_actions,
     })
     write_curve_csv(history, run_dir / "curve.csv")
     save_torch_atomic(ckpt, run_dir / "latest.pt")

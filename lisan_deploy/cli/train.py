@@ -38,8 +38,9 @@ ACTOR_FLAGS = {
     "lateral_k": (int, None, "neighbours per neuron for --lateral band (even; default: 8)"),
     "lateral_init_std": (float, None, "std of the lateral weights' normal initialisation (default: 0.05)"),
     "surrogate": (str, None, f"shape of the surrogate gradient dO/dV in training: {', '.join(SURROGATES)} "
-                             "(the spikes and the deployed actor are the same under either; default: fast-sigmoid, "
-                             "against the dead output population; rectangle: the paper's eq. 9)"),
+                             "(the spikes and the deployed actor are the same under either; default: rectangle, the "
+                             "paper's eq. 9; under fast-sigmoid whole action populations die more often: "
+                             "docs/dead-outputs.md)"),
     "surrogate_window": (float, None, "half-width w of the surrogate gradient: the rectangle [|V - Vth| < w], "
                                       "the fast sigmoid 1/(1 + |V - Vth|/w)^2 (default: 0.5)"),
     "encoder_threshold": (float, None, "encoder threshold (default: 0.999)"),
