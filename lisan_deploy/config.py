@@ -321,6 +321,11 @@ class TD3Config:
     # The actor's learning rate rises linearly from 0 to actor_lr over the first `actor_lr_warmup` updates
     # (0: actor_lr from the first update), while the critics learn what the random-action data says.
     actor_lr_warmup: int = 0
+    # The first `actor_delay` updates train the critics alone; the actor (and its target) stay as
+    # initialised and the warm-up counts from the actor's first update. The first critic's action
+    # gradient points the same way for every state, and followed it drives every neuron of an output
+    # population silent or saturated (docs/dead-outputs.md); 0: the actor learns from the first update.
+    actor_delay: int = 0
     # A pop-det actor trains on Poisson-coded input at first: the share of Poisson-coded samples (in the
     # updates and in the actions it collects) falls linearly from 1 to 0 over the first `poisson_anneal`
     # updates, then the deterministic encoder alone, as deployed (0: deterministic from the start).
@@ -341,15 +346,21 @@ class TD3Config:
             (self.update_after is None or self.update_after >= 0, "update_after must not be negative"),
             (self.update_every >= 1, "update_every must be at least 1"),
             (self.actor_lr_warmup >= 0, "actor_lr_warmup must not be negative"),
+            (self.actor_delay >= 0, "actor_delay must not be negative"),
             (self.poisson_anneal >= 0, "poisson_anneal must not be negative"),
             (len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1, "critic_hidden needs positive sizes"),
         ])
 
     def actor_lr_at(self, updates: int) -> float:
-        """The actor's learning rate at TD3 update number `updates` (1 for the first)."""
+        """The actor's learning rate at TD3 update number `updates` (1 for the first), past the delay."""
+        updates -= self.actor_delay
         if self.actor_lr_warmup <= 0 or updates >= self.actor_lr_warmup:
             return self.actor_lr
         return self.actor_lr * updates / self.actor_lr_warmup
+
+    def actor_learns_at(self, updates: int) -> bool:
+        """Whether TD3 update number `updates` (1 for the first) moves the actor, policy delay aside."""
+        return updates > self.actor_delay
 
     def poisson_share_at(self, updates: int) -> float:
         """The share of Poisson-coded samples once `updates` updates are done (0 for the first after them)."""

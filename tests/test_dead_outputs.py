@@ -107,6 +107,42 @@ def test_the_first_actor_step_is_the_warmed_up_learning_rate():
     assert agent.actor_opt.param_groups[0]["lr"] == pytest.approx(2e-5)
 
 
+def test_the_actor_delay_trains_the_critics_alone_then_warms_the_actor_up():
+    """actor_delay 4, warm-up 100, policy delay 2: updates 1-4 move the critic (and, at 2 and 4, its
+    target) but neither actor; the first actor step is update 6, at lr 1e-3 * (6 - 4) / 100."""
+    from lisan_deploy.training.buffer import Batch
+    from lisan_deploy.training.td3 import TD3Agent
+
+    cfg = TD3Config(actor_lr=1e-3, actor_lr_warmup=100, actor_delay=4, batch_size=8, buffer_size=8)
+    assert [cfg.actor_learns_at(u) for u in (1, 4, 5)] == [False, False, True]
+    assert [cfg.actor_lr_at(u) for u in (5, 6, 104)] == [1e-5, 2e-5, 1e-3]
+    agent = TD3Agent([small_actor(coding="pop")], cfg)
+    g = torch.Generator().manual_seed(1)
+    batch = Batch(torch.randn(1, 8, 3, generator=g), torch.rand(1, 8, 2, generator=g) * 2 - 1,
+                  torch.randn(1, 8, generator=g), torch.randn(1, 8, 3, generator=g), torch.zeros(1, 8))
+
+    def snapshot():
+        return [torch.cat([p.detach().flatten().clone() for p in net.parameters()])
+                for net in (agent.actor.p, agent.actor_target.p, agent.critic, agent.critic_target)]
+
+    before = snapshot()
+    agent.update(batch)
+    after_one = snapshot()
+    assert [torch.equal(a, b) for a, b in zip(before, after_one)] == [True, True, False, True]
+    for _ in range(3):
+        agent.update(batch)
+    after_four = snapshot()
+    assert [torch.equal(a, b) for a, b in zip(before, after_four)] == [True, True, False, False]
+    agent.update(batch)
+    assert torch.equal(snapshot()[0], after_four[0])  # update 5: no actor step (policy delay)
+    w = agent.actor.member(0).decoder.bias.detach().clone()
+    agent.update(batch)
+    step = (agent.actor.member(0).decoder.bias.detach() - w).abs()
+    torch.testing.assert_close(step, torch.full_like(step, 2e-5), rtol=1e-3, atol=0)
+    with pytest.raises(Exception, match="actor_delay must not be negative"):
+        TD3Config(actor_delay=-1)
+
+
 def test_poisson_anneal_schedule_by_hand():
     cfg = TD3Config(poisson_anneal=200)
     assert [cfg.poisson_share_at(u) for u in (0, 50, 199, 200, 5000)] == [1.0, 0.75, 0.005, 0.0, 0.0]
@@ -156,6 +192,7 @@ def test_td3_sets_the_poisson_share_of_actor_and_target_per_update():
     (["--preset", "dan", "--poisson-anneal", "100"], "poisson_anneal mixes Poisson coding into a pop-det"),
     (["--coding", "pop-poisson", "--poisson-anneal", "100"], "with pop-poisson coding"),
     (["--actor-lr-warmup", "-1"], "--actor-lr-warmup: must be at least 0"),
+    (["--actor-delay", "-5"], "--actor-delay: must be at least 0"),
 ])
 def test_bad_remedy_flags_are_one_line(tmp_path, argv, fragment):
     import subprocess
@@ -168,7 +205,7 @@ def test_bad_remedy_flags_are_one_line(tmp_path, argv, fragment):
     assert not (tmp_path / "run").exists()
 
 
-@pytest.mark.parametrize("flag", ["--actor-lr-warmup", "--poisson-anneal"])
+@pytest.mark.parametrize("flag", ["--actor-lr-warmup", "--actor-delay", "--poisson-anneal"])
 def test_early_training_schedules_are_refused_with_fixed_point(tmp_path, flag):
     import subprocess
     import sys

@@ -28,7 +28,10 @@ def digest(path: Path) -> str:
 
 
 def run(preset: str):
-    return pendulum_run(preset=preset, total=1200, start=300, eval_every=400, hidden=(16, 16), critic=(16, 16))
+    # the surrogate the trace was recorded with (the deployed spikes are the same under either)
+    surrogate = "fast-sigmoid" if preset == "lisan" else None
+    return pendulum_run(preset=preset, total=1200, start=300, eval_every=400, hidden=(16, 16), critic=(16, 16),
+                        surrogate=surrogate)
 
 
 def test_the_trainer_reproduces_its_golden_weights(tmp_path):

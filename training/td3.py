@@ -116,8 +116,9 @@ class TD3Agent(nn.Module):
         # Delayed policy update and soft (Polyak) target updates.
         self.updates += 1
         if critic_only:
-            with torch.no_grad():
-                torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()), cfg.tau)
+            self.soft_update(self.critic)
+        elif self.updates % cfg.policy_delay == 0 and not cfg.actor_learns_at(self.updates):
+            self.soft_update(self.critic)  # the critics' targets keep TD3's delayed schedule
         elif self.updates % cfg.policy_delay == 0:
             self._target_integers = None  # the target actor moves below
             self.critic.requires_grad_(False)  # Q1 is only the loss here: skip gradients for its weights
@@ -128,9 +129,14 @@ class TD3Agent(nn.Module):
             self.critic.requires_grad_(True)
             set_learning_rate(self.actor_opt, cfg.actor_lr_at(self.updates))
             self.actor_opt.step()
-            with torch.no_grad():
-                for net, target_net in ((self.actor.p, self.actor_target.p), (self.critic, self.critic_target)):
-                    torch._foreach_lerp_(list(target_net.parameters()), list(net.parameters()), cfg.tau)
+            self.soft_update(self.actor.p, self.critic)
+
+    @torch.no_grad()
+    def soft_update(self, *nets: torch.nn.Module) -> None:
+        """Polyak averaging of the target networks of `nets` (the live actor's parameters, the critic)."""
+        targets = {id(self.actor.p): self.actor_target.p, id(self.critic): self.critic_target}
+        for net in nets:
+            torch._foreach_lerp_(list(targets[id(net)].parameters()), list(net.parameters()), self.cfg.tau)
 
     # -- one member's tensors (a seed's resume point) --------------------------------------------------
     def member_tensors(self, k: int) -> dict:

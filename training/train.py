@@ -91,9 +91,9 @@ class RunConfig:
         if td3.poisson_anneal and (actor.architecture != "spiking" or actor.coding != "pop-det"):
             raise LisanError(f"poisson_anneal mixes Poisson coding into a pop-det spiking actor's input; this "
                              f"actor is {actor.architecture} with {actor.coding} coding")
-        if self.fine_tune is not None and (td3.poisson_anneal or td3.actor_lr_warmup):
+        if self.fine_tune is not None and (td3.poisson_anneal or td3.actor_lr_warmup or td3.actor_delay):
             raise LisanError("fixed-point fine-tuning continues a trained actor: the early-training schedules "
-                             "poisson_anneal and actor_lr_warmup do not apply to it")
+                             "poisson_anneal, actor_lr_warmup and actor_delay do not apply to it")
 
     def to_dict(self) -> dict:
         d = {"actor": self.actor.to_dict(), "td3": dataclasses.asdict(self.td3), "loop": dataclasses.asdict(self.loop),

@@ -20,7 +20,7 @@ from . import command_parser, count, flag_hints, parse_seeds, run_main, seed, we
 # the command line, and the library fills in the rest (training/configure.py). Defaults are in the help.
 # Fine-tuning starts from a trained actor: small steps, no random-action phase.
 FINE_TUNE_DEFAULTS = {"actor_lr": 1e-5, "start_steps": 0, "expl_noise": 0.1, "actor_lr_warmup": 0,
-                      "poisson_anneal": 0}
+                      "actor_delay": 0, "poisson_anneal": 0}
 
 
 # Actor fields that can override a preset, with their help texts.
@@ -60,12 +60,15 @@ TD3_HELP = {
     "actor_lr_warmup": "updates over which the actor's learning rate rises linearly from 0 to --actor-lr, against "
                        "the dead output population (docs/dead-outputs.md; default: "
                        f"{SPIKING_TD3_DEFAULTS['actor_lr_warmup']} for a spiking actor, 0 for dan; 0: none)",
+    "actor_delay": "updates at the start that train the critics alone, the actor frozen (the lr warm-up counts "
+                   "from the actor's first update), against the dead output population (docs/dead-outputs.md; "
+                   "0: the actor learns from the first update)",
     "poisson_anneal": "updates over which a pop-det actor's input is partly Poisson-coded in training, the share "
                       "falling linearly from 1 to 0 (0: deterministic from the start; evaluation and export "
                       "always see the deterministic encoder)",
 }
 TD3_TYPES = {"update_after": count(0), "update_every": count(1), "actor_lr_warmup": count(0),
-             "poisson_anneal": count(0)}  # the rest: the type of the field's default
+             "actor_delay": count(0), "poisson_anneal": count(0)}  # the rest: the type of the field's default
 
 
 def build_parser() -> argparse.ArgumentParser:
