@@ -156,9 +156,11 @@ def seed_summary(run_dir: Path, checks: list[int]) -> dict:
     action), and the return."""
     rows = {int(r["step"]): r for r in read_rows(run_dir / "curve.csv")}
     diagnostics = {int(r["step"]): r for r in read_rows(run_dir / DIAGNOSTICS)}
-    actor = json.loads((run_dir / "run.json").read_text())["actor"]
     out = {"dead": {}, "dead_actions": {}, "silent_saturated": {}, "return": {}, "silent": {}, "saturated": {},
            "action_std": {}, "on_rollout": []}
+    if not rows:  # a seed not started yet
+        return {**out, "best": None, "reached": 0}
+    actor = json.loads((run_dir / "run.json").read_text())["actor"]
     for step in checks:
         r = rows.get(step)
         if r is None or r["out_never"] is None:

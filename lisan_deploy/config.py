@@ -326,6 +326,12 @@ class TD3Config:
     # gradient points the same way for every state, and followed it drives every neuron of an output
     # population silent or saturated (docs/dead-outputs.md); 0: the actor learns from the first update.
     actor_delay: int = 0
+    # Weight of the output drive penalty in the actor's loss (training/td3.py, drive_penalty): the mean
+    # over output neurons, states and timesteps of max(|W x(t) + b - Vth| - w, 0)^2, which is 0 wherever
+    # a neuron's first-step voltage V(1) = W x(1) + b lies inside the surrogate's window (so rates 0 and
+    # 1 stay reachable) and pulls back a neuron that has left it for every state, as a dead one has, with
+    # a gradient that needs no surrogate. 0: the paper's loss.
+    drive_penalty: float = 0.0
     # A pop-det actor trains on Poisson-coded input at first: the share of Poisson-coded samples (in the
     # updates and in the actions it collects) falls linearly from 1 to 0 over the first `poisson_anneal`
     # updates, then the deterministic encoder alone, as deployed (0: deterministic from the start).
@@ -347,6 +353,7 @@ class TD3Config:
             (self.update_every >= 1, "update_every must be at least 1"),
             (self.actor_lr_warmup >= 0, "actor_lr_warmup must not be negative"),
             (self.actor_delay >= 0, "actor_delay must not be negative"),
+            (math.isfinite(self.drive_penalty) and self.drive_penalty >= 0, "drive_penalty must not be negative"),
             (self.poisson_anneal >= 0, "poisson_anneal must not be negative"),
             (len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1, "critic_hidden needs positive sizes"),
         ])

@@ -99,7 +99,7 @@ FLAGS = [
     # TD3
     "--actor-lr", "--critic-lr", "--batch-size", "--gamma", "--tau", "--policy-delay", "--buffer-size",
     "--expl-noise", "--target-noise", "--noise-clip", "--start-steps", "--update-after", "--update-every",
-    "--actor-lr-warmup", "--actor-delay", "--poisson-anneal", "--recipe", "--seeds",
+    "--actor-lr-warmup", "--actor-delay", "--drive-penalty", "--poisson-anneal", "--recipe", "--seeds",
     # fixed-point fine-tuning
     "--fixed-point", "--init", "--fine-tune", "--critic-warmup", "--target",
 ]

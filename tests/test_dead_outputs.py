@@ -143,6 +143,39 @@ def test_the_actor_delay_trains_the_critics_alone_then_warms_the_actor_up():
         TD3Config(actor_delay=-1)
 
 
+def test_drive_penalty_by_hand():
+    """Vth 0.5, w 0.5: the band (0, 1) costs nothing, and outside it the squared distance to the band."""
+    from lisan_deploy.training.actor import neuron_params
+    from lisan_deploy.training.td3 import drive_penalty
+
+    params = neuron_params(preset_config("lisan", obs_dim=3, act_dim=1))
+    drive = torch.tensor([-0.5, 0.0, 0.5, 1.0, 1.5, 3.0])
+    assert drive_penalty(drive, params).item() == pytest.approx((0.25 + 0.25 + 4.0) / 6)
+    drive.requires_grad_(True)
+    drive_penalty(drive, params).backward()
+    torch.testing.assert_close(drive.grad, torch.tensor([-1.0, 0, 0, 0, 1.0, 4.0]) / 6)
+
+
+@pytest.mark.parametrize("members", [1, 2])
+def test_policy_and_drive_is_the_policy_and_the_output_layers_drive(members):
+    """The action is the policy's bit for bit; the drive is the output layer's W x(t) + b on the spikes
+    of the layer below, member by member."""
+    from lisan_deploy.training.ensemble import EnsembleActor
+
+    torch.manual_seed(2)
+    actors = [build_actor(preset_config("lisan", hidden=(16, 16), obs_dim=3, act_dim=2)) for _ in range(members)]
+    ensemble = EnsembleActor(actors)
+    obs = torch.randn(members, 7, 3)
+    action, drive = ensemble.policy_and_drive(obs)
+    assert torch.equal(action, ensemble.policy(obs))
+    for k, actor in enumerate(actors):
+        x = actor.encoder(obs[k])
+        for layer in actor.layers[:-1]:
+            x = layer(x)
+        torch.testing.assert_close(drive[:, 7 * k:7 * (k + 1)], actor.layers[-1].feedforward(x), rtol=1e-6, atol=1e-6)
+        assert torch.equal(actor.policy_and_drive(obs[k])[0], actor.policy(obs[k]))
+
+
 def test_poisson_anneal_schedule_by_hand():
     cfg = TD3Config(poisson_anneal=200)
     assert [cfg.poisson_share_at(u) for u in (0, 50, 199, 200, 5000)] == [1.0, 0.75, 0.005, 0.0, 0.0]
@@ -193,6 +226,8 @@ def test_td3_sets_the_poisson_share_of_actor_and_target_per_update():
     (["--coding", "pop-poisson", "--poisson-anneal", "100"], "with pop-poisson coding"),
     (["--actor-lr-warmup", "-1"], "--actor-lr-warmup: must be at least 0"),
     (["--actor-delay", "-5"], "--actor-delay: must be at least 0"),
+    (["--drive-penalty", "-1"], "drive_penalty must not be negative"),
+    (["--preset", "dan", "--drive-penalty", "1"], "drive_penalty acts on a spiking actor's output layer"),
 ])
 def test_bad_remedy_flags_are_one_line(tmp_path, argv, fragment):
     import subprocess
@@ -205,7 +240,7 @@ def test_bad_remedy_flags_are_one_line(tmp_path, argv, fragment):
     assert not (tmp_path / "run").exists()
 
 
-@pytest.mark.parametrize("flag", ["--actor-lr-warmup", "--actor-delay", "--poisson-anneal"])
+@pytest.mark.parametrize("flag", ["--actor-lr-warmup", "--actor-delay", "--poisson-anneal", "--drive-penalty"])
 def test_early_training_schedules_are_refused_with_fixed_point(tmp_path, flag):
     import subprocess
     import sys

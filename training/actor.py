@@ -15,7 +15,7 @@ from lisan_deploy.fixedpoint.encoder import COUNT_MAX
 
 from .decoder import PopulationDecoder
 from .encoders import PopulationEncoder
-from .neurons import NeuronParams, SpikingLayer
+from .neurons import NeuronParams, SpikingLayer, SpikingRecurrence
 from .normalizer import RunningNorm
 
 
@@ -57,10 +57,16 @@ class SpikingActor(nn.Module):
         ff.bias.sub_(ff.weight[:, :offset].sum(1) * (COUNT_MAX / 2))
 
     def policy(self, obs_normed: torch.Tensor) -> torch.Tensor:
+        return self.policy_and_drive(obs_normed)[0]
+
+    def policy_and_drive(self, obs_normed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The action and the output layer's feedforward drive W x(t) + b (T, B, N) it came from."""
         x = self.encoder(obs_normed)
-        for layer in self.layers:
+        for layer in self.layers[:-1]:
             x = layer(x)
-        return self.decoder(x)
+        out = self.layers[-1]
+        drive = out.feedforward(x)
+        return self.decoder(SpikingRecurrence.apply(drive, out.effective_lateral(), out.params)), drive
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.policy(self.obs_norm(obs))

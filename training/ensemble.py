@@ -135,7 +135,15 @@ class EnsembleActor(nn.Module):
     def policy(self, obs: torch.Tensor) -> torch.Tensor:
         if self.members == 1:  # the single-seed module itself, on views of member 0's tensors
             return self.single_view()(obs[0]).unsqueeze(0)
-        return self._spiking(obs) if self.config.architecture is Architecture.SPIKING else self._deep(obs)
+        return self._spiking(obs)[0] if self.config.architecture is Architecture.SPIKING else self._deep(obs)
+
+    def policy_and_drive(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A spiking ensemble's actions (K, B, act_dim) on normalised `obs` and its output layers' drives
+        W x(t) + b, (T, K B, N): member k's rows [k B, (k + 1) B)."""
+        if self.members == 1:
+            action, drive = self.single_view().policy_and_drive(obs[0])
+            return action.unsqueeze(0), drive
+        return self._spiking(obs)
 
     def _deep(self, x: torch.Tensor) -> torch.Tensor:
         n = len(self.template.net) // 2 + 1
@@ -146,7 +154,7 @@ class EnsembleActor(nn.Module):
                 x = torch.relu(x)
         return torch.tanh(x) * self.config.act_limit
 
-    def _spiking(self, obs: torch.Tensor) -> torch.Tensor:
+    def _spiking(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         K, B, _ = obs.shape
         enc = self.template.encoder
         if enc.coding.counts:  # no receptive fields: the observation itself as counts (T, K * B, channels)
@@ -160,12 +168,13 @@ class EnsembleActor(nn.Module):
             lateral = None
             if layer.lateral_weight is not None:
                 lateral = self.weight(f"layers.{i}.lateral_weight") * getattr(self, f"layers_{i}_lateral_mask")
-            x = SpikingRecurrence.apply(self._feedforward(x, w, b, K), lateral, layer.params)
+            drive = self._feedforward(x, w, b, K)
+            x = SpikingRecurrence.apply(drive, lateral, layer.params)
         dec = self.template.decoder
         T = x.shape[0]
         rates = (x.sum(0) / T).view(K, B, dec.act_dim, dec.pop)
         pre = (rates * self.weight("decoder.weight").unsqueeze(1)).sum(-1) + self.weight("decoder.bias").unsqueeze(1)
-        return torch.tanh(pre) * dec.act_limit
+        return torch.tanh(pre) * dec.act_limit, drive
 
     @staticmethod
     def _feedforward(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, K: int) -> torch.Tensor:

@@ -27,6 +27,20 @@ from lisan_deploy.errors import LisanError
 from .buffer import Batch
 from .critic import TwinCritic
 from .ensemble import EnsembleActor, EnsembleCritic
+from .neurons import NeuronParams
+
+
+def drive_penalty(drive: torch.Tensor, params: NeuronParams) -> torch.Tensor:
+    """mean of max(|d - Vth| - w, 0)^2 over an output layer's drives d = W x(t) + b (any shape).
+
+    A neuron's first voltage is its drive, V(1) = d(1), so a drive inside [Vth - w, Vth + w] puts V(1)
+    inside the surrogate's window. With the defaults (Vth 0.5, w 0.5: the band (0, 1)) a constant drive
+    inside the band already gives every rate from 0 (d = 0) to 1 (any d > Vth), so the penalty leaves
+    the actor's range of actions whole. A neuron whose drive has left the band for every state, silent or
+    saturated, passes no surrogate gradient; the penalty's gradient, 2 (|d - Vth| - w) sign(d - Vth),
+    reaches its weights without one."""
+    excess = torch.relu((drive - params.threshold).abs() - params.window)
+    return excess.square().mean()
 
 
 def set_learning_rate(opt: torch.optim.Optimizer, lr: float) -> None:
@@ -122,8 +136,15 @@ class TD3Agent(nn.Module):
         elif self.updates % cfg.policy_delay == 0:
             self._target_integers = None  # the target actor moves below
             self.critic.requires_grad_(False)  # Q1 is only the loss here: skip gradients for its weights
-            q1 = self.critic(obs, self.policy(False, batch.obs, obs), only_first=True)[:, 0]
+            if cfg.drive_penalty:
+                action, drive = self.actor.policy_and_drive(obs)
+            else:
+                action, drive = self.policy(False, batch.obs, obs), None
+            q1 = self.critic(obs, action, only_first=True)[:, 0]
             actor_loss = -q1.mean(-1).sum()
+            if drive is not None:  # each member's mean penalty, summed as the members' losses are
+                params = self.actor.template.layers[-1].params
+                actor_loss = actor_loss + cfg.drive_penalty * self.actor.members * drive_penalty(drive, params)
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             self.critic.requires_grad_(True)

@@ -91,6 +91,12 @@ class RunConfig:
         if td3.poisson_anneal and (actor.architecture != "spiking" or actor.coding != "pop-det"):
             raise LisanError(f"poisson_anneal mixes Poisson coding into a pop-det spiking actor's input; this "
                              f"actor is {actor.architecture} with {actor.coding} coding")
+        if td3.drive_penalty and actor.architecture != "spiking":
+            raise LisanError(f"drive_penalty acts on a spiking actor's output layer; this actor is "
+                             f"{actor.architecture}")
+        if self.fine_tune is not None and td3.drive_penalty:
+            raise LisanError("fixed-point fine-tuning trains the bit-true actor's own loss: the float drives "
+                             "of drive_penalty do not apply to it (docs/fine-tuning.md)")
         if self.fine_tune is not None and (td3.poisson_anneal or td3.actor_lr_warmup or td3.actor_delay):
             raise LisanError("fixed-point fine-tuning continues a trained actor: the early-training schedules "
                              "poisson_anneal, actor_lr_warmup and actor_delay do not apply to it")

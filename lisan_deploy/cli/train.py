@@ -20,7 +20,8 @@ from . import command_parser, count, flag_hints, parse_seeds, run_main, seed, we
 # the command line, and the library fills in the rest (training/configure.py). Defaults are in the help.
 # Fine-tuning starts from a trained actor: small steps, no random-action phase.
 FINE_TUNE_DEFAULTS = {"actor_lr": 1e-5, "start_steps": 0, "expl_noise": 0.1, "actor_lr_warmup": 0,
-                      "actor_delay": 0, "poisson_anneal": 0}
+                      "actor_delay": 0, "poisson_anneal": 0,
+                      "drive_penalty": 0.0}
 
 
 # Actor fields that can override a preset, with their help texts.
@@ -63,6 +64,9 @@ TD3_HELP = {
     "actor_delay": "updates at the start that train the critics alone, the actor frozen (the lr warm-up counts "
                    "from the actor's first update), against the dead output population (docs/dead-outputs.md; "
                    "0: the actor learns from the first update)",
+    "drive_penalty": "weight of the output drive penalty in the actor's loss: mean max(|W x + b - Vth| - w, 0)^2 "
+                     "over output neurons, states and timesteps, against the dead output population "
+                     "(docs/dead-outputs.md; 0: the paper's loss; spiking actors)",
     "poisson_anneal": "updates over which a pop-det actor's input is partly Poisson-coded in training, the share "
                       "falling linearly from 1 to 0 (0: deterministic from the start; evaluation and export "
                       "always see the deterministic encoder)",
