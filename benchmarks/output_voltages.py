@@ -74,7 +74,8 @@ def main(argv=None) -> int:
     head = f"{'checkpoint':56} {'step':>7} {'surrogate':>12} {'V std':>6} {'|V| p95':>7} {'in window':>9} " \
            f"{'constant':>8} {'dead actions':>12}  hidden V std"
     lines = [head] + [f"{r['checkpoint'][-56:]:56} {r['step']:7d} {r['surrogate']:>12} {r['volt_std']:6.2f} "
-                      f"{r['volt_abs_p95']:7.2f} {r['in_window']:9.3f} {r['constant_share']:8.2f} {r['dead_actions']:12d}  "
+                      f"{r['volt_abs_p95']:7.2f} {r['in_window']:9.3f} {r['constant_share']:8.2f} "
+                      f"{r['dead_actions']:12d}  "
                       + "/".join(f"{v:.2f}" for v in r["hidden_volt_std"]) for r in rows]
     print_report("\n".join(lines), {"steps": args.steps, "seed": args.seed, "rows": rows}, args.json)
     return 0
