@@ -356,6 +356,8 @@ class Trainer:
             fields["out silent/saturated"] = f"{last['out_never']:.0%}/{last['out_always']:.0%}"
         if last.get("out_constant") is not None:
             fields["out constant"] = f"{last['out_constant']:.0%}"
+        if last.get("out_dead_actions"):
+            fields["dead actions"] = str(last["out_dead_actions"])
         return fields
 
     def learn(self) -> None:
