@@ -128,6 +128,16 @@ class FloatReference:
         return lambda o: self(o[None])[0][0]
 
 
+def reference_steps(netlist, reference: FloatReference, k: int, logged_steps: int) -> slice:
+    """The logged steps that layer k's reference raster covers. All of them, but where a xylo-v2
+    netlist meets a reference without Xylo's delays (a float checkpoint: the bit-true xylo forward has
+    them, as the engine): block k runs k steps late there, the feed-forward carried by recurrent weights,
+    and its steps k .. k + T stand against the reference's T (as the export's own table aligns them)."""
+    if netlist.is_xylo and reference.kind == "float":
+        return slice(k, k + netlist.timesteps)
+    return slice(0, logged_steps)
+
+
 def verify(log, reference: FloatReference, chunk: int = 512, progress=None) -> dict:
     """Replays the log's observations through the reference, `chunk` at a time; `progress(n)` is called
     with the number of steps of each chunk done."""
@@ -140,7 +150,7 @@ def verify(log, reference: FloatReference, chunk: int = 512, progress=None) -> d
     layer_names = [layer.name for layer in reference.netlist.layers]
     by_name = [{e["name"]: e for e in m["layers"]} for m in spikes[:n]]
     T = reference.netlist.timesteps
-    agree = {name: np.zeros(T) for name in layer_names}
+    agree = {name: None for name in layer_names}
     rate_int = {name: 0.0 for name in layer_names}
     rate_float = {name: 0.0 for name in layer_names}
     float_actions = []
@@ -148,17 +158,22 @@ def verify(log, reference: FloatReference, chunk: int = 512, progress=None) -> d
         stop = min(n, start + chunk)
         action, rasters = reference(obs[start:stop])
         float_actions.append(action)
-        for name, raster in zip(layer_names, rasters):
-            logged = np.stack([unpack_layer(b[name]) for b in by_name[start:stop]], axis=1)  # (T, B, N)
-            f = (np.asarray(raster) > 0.5)
-            agree[name] += (logged == f).mean(axis=2).sum(axis=1)
+        for k, (name, raster) in enumerate(zip(layer_names, rasters)):
+            logged = np.stack([unpack_layer(b[name]) for b in by_name[start:stop]], axis=1)  # (steps, B, N)
+            logged = logged[reference_steps(reference.netlist, reference, k, len(logged))]
+            f = (np.asarray(raster) > 0.5)  # a spike count above 0 is a spike, as the log's bits say
+            if logged.shape != f.shape:
+                raise LisanError(f"layer {name}: the log holds {logged.shape[0]} steps of {logged.shape[2]} "
+                                 f"neurons, the reference {f.shape[0]} of {f.shape[2]}")
+            step_agreement = (logged == f).mean(axis=2).sum(axis=1)
+            agree[name] = step_agreement if agree[name] is None else agree[name] + step_agreement
             rate_int[name] += logged.mean() * (stop - start)
             rate_float[name] += f.mean() * (stop - start)
         if progress is not None:
             progress(stop - start)
     float_actions = np.concatenate(float_actions)
     err = np.abs(float_actions - logged_action)
-    layers = [{"layer": name, "agreement": float(agree[name].sum() / (n * T)),
+    layers = [{"layer": name, "agreement": float(agree[name].sum() / (n * len(agree[name]))),
                "agreement_per_timestep": (agree[name] / n).round(6).tolist(),
                "rate_int": rate_int[name] / n, "rate_float": rate_float[name] / n} for name in layer_names]
     return {"steps": n, "layers": layers, "action_error_mean": float(err.mean()), "action_error_max": float(err.max()),

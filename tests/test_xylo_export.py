@@ -168,6 +168,30 @@ def test_closed_loop_on_xylosim_logs_like_any_backend(exported, capsys):
     assert [s["action_int"] for s in steps(numpy_log)] == [s["action_int"] for s in steps(log)]
 
 
+def test_verify_aligns_each_block_by_its_delay_against_the_float_actor(exported):
+    """lisan-verify on a xylo-v2 log: block k's logged steps k .. k + T against the float layer's T, the
+    same agreement (exactly) as the export's own alignment (xylo_fidelity) on the logged observations."""
+    from lisan_deploy.exporters.verify import verify_run
+    from lisan_deploy.exporters.xylo import xylo_fidelity
+    from lisan_deploy.netlist import load_netlist
+    from lisan_deploy.runtime.mcap_read import read_run_log
+    from lisan_deploy.training.checkpoint import load_actor
+
+    log = exported / "verify.mcap"
+    netlist_path = exported / "popsan.xylo.netlist.json"
+    assert run_main("lisan-run", run_cli, [str(netlist_path), "--max-steps", "12", "--log", str(log),
+                                           "--quiet"]) == 0
+    out, replay, _ = verify_run(read_run_log(log), exported / "popsan.pt")
+    actor, _ = load_actor(exported / "popsan.pt")
+    expected = xylo_fidelity(actor.eval(), Engine(load_netlist(netlist_path)), replay["obs"])
+    # the same count of agreeing (step, neuron) cells: one cell is 1 / (12 x 5 x N) >> 1e-12 of agreement
+    assert [r["agreement"] for r in out["layers"]] == pytest.approx([r["agreement"] for r in expected["layers"]],
+                                                                    rel=0, abs=1e-12)
+    assert min(r["agreement"] for r in out["layers"]) < 1  # the float actor is not the chip's arithmetic
+    assert [len(r["agreement_per_timestep"]) for r in out["layers"]] == [5, 5, 5]
+    assert out["action_error_max"] == pytest.approx(expected["action_error_max"], abs=1e-6)
+
+
 def test_run_refuses_the_other_profile_and_writes_nothing(exported, capsys, tmp_path):
     netlist = build_netlist(small_spec("popsan", obs=11, pop=2, act=3), 8, PROV)
     path = tmp_path / "a.int8.netlist.json"
