@@ -149,7 +149,6 @@ def verify(log, reference: FloatReference, chunk: int = 512, progress=None) -> d
     logged_action = np.asarray([m["action"] for m in steps[:n]], np.float32)
     layer_names = [layer.name for layer in reference.netlist.layers]
     by_name = [{e["name"]: e for e in m["layers"]} for m in spikes[:n]]
-    T = reference.netlist.timesteps
     agree = {name: None for name in layer_names}
     rate_int = {name: 0.0 for name in layer_names}
     rate_float = {name: 0.0 for name in layer_names}
