@@ -175,6 +175,17 @@ def test_the_output_population_table_counts_dead_evaluations(tmp_path):
     assert (row.model, row.seeds, row.dead, row.evaluations) == ("popsan", 2, 2, 5)
     assert row.silent == pytest.approx((0.6 + 0.3) / 2) and row.saturated == pytest.approx((0.4 + 0.6667) / 2)
     assert "| popsan | 45.0% / 53.3%; dead at 2 of 5 evaluations |" in population_markdown([row])
+    # curves that record out_dead_actions: seed 1's third evaluation has one action dead, though 80 % of
+    # its output neurons vary (not dead by the whole-population criterion)
+    (tmp_path / "hopper/popsan/s1/curve.csv").write_text(
+        HEADER.rstrip("\n") + ",out_constant,out_dead_actions\n" + "".join(
+            f"{s},0,1.0,0,0,0,0,{never},{always},{const},{dead}\n"
+            for s, never, always, const, dead in [(10000, "0.2", "0.1", "0.3", "0"),
+                                                  (20000, "0.3", "0.6667", "1.0", "3"),
+                                                  (30000, "0.1", "0.1", "0.3333", "1")]))
+    (row,) = population(read_sweep(tmp_path)[0])
+    assert (row.dead, row.evaluations, row.dead_action_evaluations, row.action_evaluations) == (2, 6, 2, 3)
+    assert "dead at 2 of 6 evaluations; an action dead at 2 of 3 |" in population_markdown([row])
 
 
 def test_finished_only_leaves_out_trials_not_done(tmp_path):

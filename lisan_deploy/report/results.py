@@ -48,6 +48,8 @@ class Curve:
     # Shares of output neurons silent / firing at every timestep at each evaluation (NaN: not recorded).
     silent: np.ndarray | None = None
     saturated: np.ndarray | None = None
+    # Actions whose whole population is constant at each evaluation (NaN: not recorded).
+    dead_actions: np.ndarray | None = None
 
 
 @dataclass
@@ -93,7 +95,8 @@ def read_curve(path: Path, seed: int) -> Curve | None:
     def column(name: str) -> np.ndarray:
         return np.array([float(r.get(name) or "nan") for r in rows])[order]
 
-    return Curve(seed, steps[order], column("eval_return"), column("out_never"), column("out_always"))
+    return Curve(seed, steps[order], column("eval_return"), column("out_never"), column("out_always"),
+                 column("out_dead_actions"))
 
 
 def run_coding(run_dir: Path) -> str | None:
@@ -281,7 +284,8 @@ class PopulationRow:
     """The output population of one model on one environment: its shares of silent and saturated neurons
     at each seed's last evaluation (means over seeds), and at how many evaluations it was dead (every
     output neuron silent or saturated: the decoder sees the same rates, so the actor gives the same
-    action, whatever the observation)."""
+    action, whatever the observation), and at how many of the evaluations that record it an action was
+    dead (its whole population constant: one value of that action whatever the observation)."""
 
     model: str
     env: str
@@ -290,6 +294,8 @@ class PopulationRow:
     saturated: float
     dead: int
     evaluations: int
+    dead_action_evaluations: int = 0
+    action_evaluations: int = 0  # evaluations that record out_dead_actions
 
 
 def population(groups: list[Group]) -> list[PopulationRow]:
@@ -305,11 +311,13 @@ def population(groups: list[Group]) -> list[PopulationRow]:
                 recorded.append((c.silent[ok], c.saturated[ok]))
         if not recorded:
             continue
+        actions = [c.dead_actions[~np.isnan(c.dead_actions)] for c in g.curves if c.dead_actions is not None]
         rows.append(PopulationRow(g.model, g.env, len(recorded),
                                   float(np.mean([never[-1] for never, _ in recorded])),
                                   float(np.mean([always[-1] for _, always in recorded])),
                                   int(sum(((never + always) >= DEAD).sum() for never, always in recorded)),
-                                  int(sum(len(never) for never, _ in recorded))))
+                                  int(sum(len(never) for never, _ in recorded)),
+                                  int(sum((a > 0).sum() for a in actions)), int(sum(len(a) for a in actions))))
     return rows
 
 
@@ -321,9 +329,13 @@ def population_markdown(rows: list[PopulationRow]) -> str:
     def text(r):
         if r is None:
             return ""
-        return f"{r.silent:.1%} / {r.saturated:.1%}; dead at {r.dead} of {r.evaluations} evaluations"
+        actions = (f"; an action dead at {r.dead_action_evaluations} of {r.action_evaluations}"
+                   if r.action_evaluations else "")
+        return f"{r.silent:.1%} / {r.saturated:.1%}; dead at {r.dead} of {r.evaluations} evaluations{actions}"
 
     return ("Output population: shares of output neurons silent / firing at every timestep (on the last 1,000 "
             "stored observations) at each seed's last evaluation, mean over seeds; dead: every output neuron "
-            "silent or saturated, so that the actor gives one and the same action on all of them:\n\n"
+            "silent or saturated, so that the actor gives one and the same action on all of them; an action "
+            "dead: every neuron of one action's population with one spike count for every observation, where "
+            "the curves record it:\n\n"
             + markdown_grid(rows, text))
