@@ -72,6 +72,18 @@ def test_distillation_for_xylo_and_the_export_of_its_checkpoint(source, tmp_path
         for key, theirs in (("spikes", want.spikes), ("volts", want.volts), ("i1", want.currents)):
             assert np.array_equal(tr[key][k].numpy(), theirs[k]), (key, k)
     assert np.array_equal(tr["action"].numpy(), want.action)
+    # lisan-verify against it compares every logged step of every block (the bit-true forward has Xylo's
+    # delays, as the engine): all agree, and the actions are the same floats
+    from lisan_deploy.cli.run import main as run_cli
+    from lisan_deploy.exporters.verify import verify_run
+    from lisan_deploy.runtime.mcap_read import read_run_log
+
+    assert run_cli([str(out / "latest.xylo.netlist.json"), "--max-steps", "20", "--log", str(out / "run.mcap"),
+                    "--quiet"]) == 0
+    report, _, _ = verify_run(read_run_log(out / "run.mcap"), out / "latest.pt")
+    assert report["reference"] == "bit-true" and report["action_error_max"] == 0.0
+    assert [r["agreement"] for r in report["layers"]] == [1.0] * 3
+    assert [len(r["agreement_per_timestep"]) for r in report["layers"]] == [net.timesteps + 2] * 3
     # the lisan-int32 export refuses it; so does a width other than its own: one line, nothing written
     for flags, fragment in (([], "fine-tuned bit-true for Xylo"), (["--target", "xylo", "--bits", "6"],
                                                                    "fine-tuned for Xylo at 8 bits")):
