@@ -3,6 +3,8 @@
     python benchmarks/fidelity.py --checkpoint examples/hopper-lisan/actor.pt --bits 8 4 \\
         --fine-tuned runs/hopper-int8/best.pt runs/hopper-int4/best.pt          # post-training and fine-tuned
     python benchmarks/fidelity.py --popsan ../shared/external/popsan-halfcheetah --bits 8 6 4
+    python benchmarks/fidelity.py --checkpoint runs/lisan-xylo-hopper-s0/best.pt --bits --xylo \
+        --fine-tuned runs/lisan-xylo-hopper-int8/best.pt --backend xylosim        # on SynSense's simulator
     options: --episodes 100 --first-seed 0 (seeds 0..99) --json out.json
 
 Rows: the float actor; its post-training export at each --bits (the exporter's choice of everything);
@@ -10,7 +12,10 @@ each --fine-tuned checkpoint (a fixed-point checkpoint of lisan-train --fixed-po
 that lisan-export writes of it). For each: the mean closed-loop return over the same seeded episodes
 with its 95 % bootstrap interval, the ratio to the float actor's with its interval (paired by seed),
 catastrophic episodes (return below half the float actor's median) on each side, and open-loop spike
-agreement per layer with the float actor on the observations of one float-actor episode.
+agreement per layer with the float actor on the observations of one float-actor episode. `--xylo` adds
+the post-training xylo-v2 mapping at 8 bits (lisan-export --target xylo; each block's agreement
+aligned by its delay); `--backend xylosim` runs every xylo-v2 row's episodes with xylosim computing each
+spike (bit for bit the numpy engine's, tests/test_xylo.py), the rest on the numpy engine.
 """
 
 from __future__ import annotations
@@ -45,13 +50,18 @@ def main() -> int:
     p.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (seeds S..S+N-1)")
     p.add_argument("--first-seed", type=int, default=0, help="S, the first episode's seed")
     p.add_argument("--max-steps", type=int, default=1000, help="step cap per episode")
+    p.add_argument("--xylo", action="store_true", help="also the post-training xylo-v2 mapping at 8 bits")
+    p.add_argument("--backend", choices=["numpy", "xylosim"], default="numpy",
+                   help="what runs the episodes of xylo-v2 rows (lisan-int32 rows: the numpy engine)")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = p.parse_args()
     torch.set_num_threads(1)
 
     from lisan_deploy.exporters.fidelity import open_loop_fidelity
     from lisan_deploy.training.actor_spec import spec_from_actor
-    from lisan_deploy.netlist import build_netlist
+    from lisan_deploy.exporters.xylo import xylo_fidelity
+    from lisan_deploy.netlist import build_netlist, build_xylo_netlist
+    from lisan_deploy.runtime.backends import make_backend
     from lisan_deploy.provenance import environment_versions, versions_line
     from lisan_deploy.rollout import episode_returns, rollout_observations
     from lisan_deploy.stats import compare_returns
@@ -75,11 +85,15 @@ def main() -> int:
               "float_returns": float_returns.tolist(), "float_return_mean": float(float_returns.mean()), "rows": []}
     print(versions_line())
     print(f"{name}: float return {float_returns.mean():.1f} over seeds {seeds[0]}..{seeds[-1]}", flush=True)
-    print(f"{'integer actor':<34} {'return [95% CI]':>24} {'of float [95% CI]':>24} {'catastrophes':>13}  "
+    print(f"{'integer actor':<44} {'return [95% CI]':>24} {'of float [95% CI]':>24} {'catastrophes':>13}  "
           "spike agreement per layer   action err", flush=True)
 
+    provenance = {"preset": actor.config.preset, "env_id": env_id}
     rows = [(f"post-training {bits} bit", lambda bits=bits: Engine(build_netlist(
-        spec_from_actor(actor), bits, {"preset": actor.config.preset, "env_id": env_id}))) for bits in args.bits]
+        spec_from_actor(actor), bits, provenance))) for bits in args.bits]
+    if args.xylo:
+        rows.append(("post-training xylo-v2 8 bit",
+                     lambda: Engine(build_xylo_netlist(spec_from_actor(actor), 8, provenance))))
     for path in args.fine_tuned:
         tuned, tck = load_actor(path)
         fp = checkpoint_fixed_point(tck, path)
@@ -89,15 +103,20 @@ def main() -> int:
                      lambda tuned=tuned, fp=fp: integer_engine(tuned, fp, env_id)))
     for label, make in rows:
         engine = make()
-        f = open_loop_fidelity(actor, engine, obs)
-        returns = episode_returns(engine.act, env_id, seeds, args.max_steps)
+        f = (xylo_fidelity if engine.netlist.is_xylo else open_loop_fidelity)(actor, engine, obs)
+        runner = engine
+        if engine.netlist.is_xylo and args.backend == "xylosim":
+            runner = make_backend("xylosim", engine.netlist, "", "")
+            label += " (xylosim)"
+        returns = episode_returns(lambda o, runner=runner: runner.run(o[None]).action[0], env_id, seeds,
+                                  args.max_steps)
         s = compare_returns(returns, float_returns)
         result["rows"].append(dict(f, label=label, returns=returns.tolist(), statistics=s))
         agree = " / ".join(f"{100 * r['agreement']:.2f}" for r in f["layers"])
         ret = f"{s['deployed_mean']:.1f} [{s['deployed_ci'][0]:.0f}, {s['deployed_ci'][1]:.0f}]"
         ratio = f"{100 * s['ratio']:.2f}% [{100 * s['ratio_ci'][0]:.1f}, {100 * s['ratio_ci'][1]:.1f}]"
         cat = f"{s['deployed_catastrophes']} vs {s['reference_catastrophes']}"
-        print(f"{label:<34} {ret:>24} {ratio:>24} {cat:>13}  {agree:<27} {f['action_error_mean']:.4f}", flush=True)
+        print(f"{label:<44} {ret:>24} {ratio:>24} {cat:>13}  {agree:<27} {f['action_error_mean']:.4f}", flush=True)
     lo, hi = compare_returns(float_returns, float_returns)["reference_ci"]
     print(f"float return {float_returns.mean():.1f} [{lo:.0f}, {hi:.0f}]; catastrophic: return below "
           f"{0.5 * np.median(float_returns):.1f} (half the float median)")

@@ -192,6 +192,27 @@ def test_verify_aligns_each_block_by_its_delay_against_the_float_actor(exported)
     assert out["action_error_max"] == pytest.approx(expected["action_error_max"], abs=1e-6)
 
 
+def test_the_fidelity_benchmark_on_xylosim_is_the_engines_episode_for_episode(exported):
+    """benchmarks/fidelity.py --xylo: the same returns, episode for episode, whether xylosim or the numpy
+    engine runs the xylo-v2 actor (they are bit-exact), and the same aligned open-loop agreement."""
+    pytest.importorskip("xylosim")
+    import subprocess
+    import sys
+
+    out = {}
+    for backend in ("numpy", "xylosim"):
+        path = exported / f"fidelity-{backend}.json"
+        res = subprocess.run([sys.executable, "benchmarks/fidelity.py", "--checkpoint", str(exported / "popsan.pt"),
+                              "--bits", "--xylo", "--episodes", "3", "--max-steps", "40", "--backend", backend,
+                              "--json", str(path)], capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr
+        out[backend] = json.loads(path.read_text())["rows"]
+    (numpy_row,), (xylosim_row,) = out["numpy"], out["xylosim"]
+    assert xylosim_row["label"] == numpy_row["label"] + " (xylosim)"
+    assert xylosim_row["returns"] == numpy_row["returns"] and len(numpy_row["returns"]) == 3
+    assert xylosim_row["layers"] == numpy_row["layers"]
+
+
 def test_run_refuses_the_other_profile_and_writes_nothing(exported, capsys, tmp_path):
     netlist = build_netlist(small_spec("popsan", obs=11, pop=2, act=3), 8, PROV)
     path = tmp_path / "a.int8.netlist.json"
