@@ -236,10 +236,12 @@ PRESETS: dict[str, dict] = {
 # What a spiking actor trains with, unless told otherwise, beyond TD3's own defaults (TD3Config, the
 # paper's). PopSAN's actor learning rate, and its warm-up over the first 10,000 updates: the first
 # critic's action gradient is the same for every state, and at full speed Adam drives every output
-# neuron silent or saturated within a few hundred actor steps, still dead at 40k in 6 of 10 LISAN seeds
-# on Hopper; with the warm-up, no action of 10 LISAN seeds is dead at 40k (docs/dead-outputs.md).
-# `actor_lr_warmup=0` is the paper's training.
-SPIKING_TD3_DEFAULTS = {"actor_lr": 1e-4, "actor_lr_warmup": 10_000}
+# neuron silent or saturated within a few hundred actor steps, with an action dead at 40k in 6 of 10
+# LISAN and 8 of 10 PopSAN seeds on Hopper; with the warm-up 0 of 10 LISAN seeds, but 3 of 10 PopSAN
+# seeds. The drive penalty keeps every output neuron's drive where its first voltage lies in the
+# surrogate's window, and with it no seed of either is dead at 40k (docs/dead-outputs.md).
+# `actor_lr_warmup=0, drive_penalty=0` is the paper's training.
+SPIKING_TD3_DEFAULTS = {"actor_lr": 1e-4, "actor_lr_warmup": 10_000, "drive_penalty": 1.0}
 DEFAULT_STEPS = 1_000_000  # environment steps of a new training run
 
 

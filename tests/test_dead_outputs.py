@@ -289,8 +289,8 @@ def output_after_a_coherent_critic(td3: TD3Config, updates: int = 2000, **actor)
 def test_the_spiking_default_keeps_the_output_alive_under_a_coherent_critic():
     """With the paper's training (the rectangle surrogate, full actor lr 1e-4 from the first update)
     1,000 actor steps leave every output neuron with one spike count for every state: one action
-    whatever the state. With the training defaults of a spiking actor (the actor lr warm-up) the same
-    updates leave every action alive."""
+    whatever the state. With the training defaults of a spiking actor (the actor lr warm-up and the
+    drive penalty) the same updates leave every action alive."""
     from lisan_deploy.config import td3_defaults
 
     cfg = preset_config("lisan", obs_dim=11, act_dim=3)

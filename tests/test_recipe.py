@@ -38,11 +38,13 @@ def test_flags_given_override_the_recipe():
 
 def test_the_paper_recipe_is_todays_default():
     run = config("--env", "hopper")
-    # TD3's schedule, with a spiking actor's learning rate and its warm-up (docs/dead-outputs.md)
-    assert run.td3 == TD3Config(actor_lr=1e-4, actor_lr_warmup=10_000) and run.td3.first_update == 10_000
+    # TD3's schedule, with a spiking actor's learning rate, its warm-up and the drive penalty
+    # (docs/dead-outputs.md)
+    assert run.td3 == TD3Config(actor_lr=1e-4, actor_lr_warmup=10_000, drive_penalty=1.0)
+    assert run.td3.first_update == 10_000
     assert run.actor.coding == "pop-det"
     assert config("--env", "hopper", "--preset", "dan").td3 == TD3Config()  # the deep actor: TD3's own
-    old = config("--env", "hopper", "--actor-lr-warmup", "0", "--actor-lr", "1e-3")
+    old = config("--env", "hopper", "--actor-lr-warmup", "0", "--actor-lr", "1e-3", "--drive-penalty", "0")
     assert old.td3 == TD3Config()  # the old behaviour, by flags
 
 

@@ -66,7 +66,8 @@ TD3_HELP = {
                    "0: the actor learns from the first update)",
     "drive_penalty": "weight of the output drive penalty in the actor's loss: mean max(|W x + b - Vth| - w, 0)^2 "
                      "over output neurons, states and timesteps, against the dead output population "
-                     "(docs/dead-outputs.md; 0: the paper's loss; spiking actors)",
+                     f"(docs/dead-outputs.md; default: {SPIKING_TD3_DEFAULTS['drive_penalty']:g} for a spiking "
+                     "actor; 0: the paper's loss; spiking actors only)",
     "poisson_anneal": "updates over which a pop-det actor's input is partly Poisson-coded in training, the share "
                       "falling linearly from 1 to 0 (0: deterministic from the start; evaluation and export "
                       "always see the deterministic encoder)",
