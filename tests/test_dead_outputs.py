@@ -176,6 +176,40 @@ def test_policy_and_drive_is_the_policy_and_the_output_layers_drive(members):
         assert torch.equal(actor.policy_and_drive(obs[k])[0], actor.policy(obs[k]))
 
 
+def test_the_drive_penalty_in_a_group_is_each_single_runs_bit_for_bit():
+    """Two LISAN seeds batched in one TD3Agent against each alone, 6 updates with the drive penalty:
+    every member's weights equal its single run's, and differ from training without the penalty."""
+    from lisan_deploy.training.buffer import Batch
+    from lisan_deploy.training.critic import TwinCritic
+    from lisan_deploy.training.td3 import TD3Agent
+
+    def parts(seed):
+        torch.manual_seed(seed)
+        return build_actor(preset_config("lisan", hidden=(12, 12), obs_dim=3, act_dim=2)), TwinCritic(3, 2, (16, 16))
+
+    def agent(seeds, penalty):
+        cfg = TD3Config(drive_penalty=penalty, batch_size=16, buffer_size=16, critic_hidden=(16, 16), actor_lr=1e-3)
+        nets = [parts(s) for s in seeds]
+        return TD3Agent([a for a, _ in nets], cfg, [c for _, c in nets],
+                        generators=[torch.Generator().manual_seed(9 + s) for s in seeds])
+
+    group, singles, plain = agent([0, 1], 1.0), [agent([0], 1.0), agent([1], 1.0)], agent([0], 0.0)
+    g = torch.Generator().manual_seed(3)
+    for _ in range(6):
+        batches = [Batch(torch.randn(1, 16, 3, generator=g), torch.rand(1, 16, 2, generator=g) * 2 - 1,
+                         torch.randn(1, 16, generator=g), torch.randn(1, 16, 3, generator=g), torch.zeros(1, 16))
+                   for _ in range(2)]
+        group.update(Batch(*(torch.cat([getattr(b, f) for b in batches]) for f in Batch.__dataclass_fields__)))
+        for single, batch in zip(singles, batches):
+            single.update(batch)
+        plain.update(batches[0])
+    for k, single in enumerate(singles):
+        ours, theirs = group.actor.member(k).state_dict(), single.actor.member(0).state_dict()
+        assert all(torch.equal(ours[n], theirs[n]) for n in theirs)
+    without = plain.actor.member(0).state_dict()
+    assert not all(torch.equal(without[n], t) for n, t in singles[0].actor.member(0).state_dict().items())
+
+
 def test_poisson_anneal_schedule_by_hand():
     cfg = TD3Config(poisson_anneal=200)
     assert [cfg.poisson_share_at(u) for u in (0, 50, 199, 200, 5000)] == [1.0, 0.75, 0.005, 0.0, 0.0]

@@ -142,9 +142,11 @@ class TD3Agent(nn.Module):
                 action, drive = self.policy(False, batch.obs, obs), None
             q1 = self.critic(obs, action, only_first=True)[:, 0]
             actor_loss = -q1.mean(-1).sum()
-            if drive is not None:  # each member's mean penalty, summed as the members' losses are
-                params = self.actor.template.layers[-1].params
-                actor_loss = actor_loss + cfg.drive_penalty * self.actor.members * drive_penalty(drive, params)
+            if drive is not None:  # each member's own mean penalty (as its single run's), summed as the losses
+                params, K = self.actor.template.layers[-1].params, self.actor.members
+                by_member = drive.reshape(drive.shape[0], K, -1, drive.shape[-1])
+                penalty = sum(drive_penalty(by_member[:, k].contiguous(), params) for k in range(K))
+                actor_loss = actor_loss + cfg.drive_penalty * penalty
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             self.critic.requires_grad_(True)
