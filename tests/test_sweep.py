@@ -18,6 +18,14 @@ from lisan_deploy.training.sweep import (Grid, NoSweepYet, OtherSeedBatching, Ot
                                         read_status, save_sweep, Trial)
 
 
+@pytest.fixture(autouse=True)
+def ray_workers_at_normal_priority(monkeypatch):
+    """Ray runs its workers at niceness 15 (RayConfig worker_niceness). Beside training runs on the same
+    cores such trials get almost no CPU and the sweeps below run out of their timeouts; these tests check
+    what a sweep does, not how the machine schedules it."""
+    monkeypatch.setenv("RAY_worker_niceness", "0")
+
+
 def grid(**kw):
     d = dict(envs=["Pendulum-v1"], presets=["popsan", "dan"], seeds=[0, 1], flags={"steps": 1000})
     d.update(kw)
