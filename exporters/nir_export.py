@@ -70,6 +70,7 @@ def nir_graph(actor, dt: float = DT):
         raise LisanError("decays of 1 have no continuous-time time constant")
     if cfg.hidden_max_spikes > 1:
         raise LisanError(f"hidden_max_spikes {cfg.hidden_max_spikes}: NIR's CubaLIF fires one spike a step")
+    cfg.require_papers_neuron("NIR's CubaLIF")
     f32 = lambda t: np.asarray(t.detach().cpu().numpy(), np.float32)  # noqa: E731
     nodes = {"input": nir.Input(input_type=np.array([cfg.in_pop_dim]))}
     edges, prev = [], "input"

@@ -61,6 +61,7 @@ def build_float_onnx(spec: FloatActorSpec | FloatMLPSpec) -> onnx.ModelProto:
     if cfg.hidden_max_spikes > 1:
         raise LisanError(f"hidden_max_spikes {cfg.hidden_max_spikes}: the float ONNX model fires one spike a step; "
                          "an actor of bursting neurons deploys on Xylo (the xylo target)")
+    cfg.require_papers_neuron("the float ONNX model")
     g = GraphBuilder("lisan_float_actor")
     T = cfg.timesteps
     z = _normalised(g, spec)

@@ -36,7 +36,8 @@ def xylo_output_paths(ckpt_path: Path, opts) -> tuple[Path, Path]:
 
 def xylo_fidelity(actor, engine, obs: np.ndarray) -> dict:
     """Spike agreement of each block with its float layer (block k's steps k-1 .. k-1+T against the
-    float layer's T, a spike count above 0 as a spike) and the action error, on the same observations."""
+    float layer's T, a spike count above 0 as a spike on both sides, as lisan-verify reads a log's spike
+    bits) and the action error, on the same observations."""
     import torch
 
     with torch.no_grad():
@@ -45,9 +46,9 @@ def xylo_fidelity(actor, engine, obs: np.ndarray) -> dict:
     T = engine.netlist.timesteps
     layers = []
     for k, (block, s_int, s_float) in enumerate(zip(engine.netlist.layers, res.spikes, ref["spikes"])):
-        fired, s_float = (s_int[k:k + T] > 0).astype(np.float32), s_float.numpy()
-        layers.append({"layer": block.name, "agreement": float((fired == s_float).mean()),
-                       "rate_int": float(s_int[k:k + T].mean()), "rate_float": float(s_float.mean())})
+        counts_int, counts_float = s_int[k:k + T], s_float.numpy()
+        layers.append({"layer": block.name, "agreement": float(((counts_int > 0) == (counts_float > 0)).mean()),
+                       "rate_int": float(counts_int.mean()), "rate_float": float(counts_float.mean())})
     err = np.abs(res.action - ref["action"].numpy())
     return {"layers": layers, "action_error_mean": float(err.mean()), "action_error_max": float(err.max()),
             "observations": int(obs.shape[0])}
@@ -87,7 +88,8 @@ def export_xylo(actor, ckpt: dict, ckpt_path: Path, opts, fixed) -> "object":
             refuse_existing(path)
     spec = spec_from_actor(actor)
     provenance = {"preset": spec.config.preset, "env_id": ckpt["env_id"], "checkpoint_sha256": file_sha256(ckpt_path),
-                  "checkpoint": ckpt_path.name, "train_step": int(ckpt["step"]), "target": "Xylo Audio 2"}
+                  "checkpoint": ckpt_path.name, "train_step": int(ckpt["step"]), "target": "Xylo Audio 2",
+                  "neuron_model": spec.config.neuron_model.value}
     if fixed is not None:
         provenance["fine_tuned"] = fixed.to_dict()
     netlist = build_xylo_netlist(spec, bits, provenance, shifts=shifts)
@@ -131,6 +133,10 @@ def xylo_summary(netlist, content_hash: str) -> str:
         whom = "the trained integer actor" if "fine_tuned" in netlist.provenance else "the float actor"
         lines.append(f"spike agreement with {whom}: {agree}; action error mean "
                      f"{f['action_error_mean']:.4f}, max {f['action_error_max']:.4f}")
+    if netlist.provenance.get("neuron_model", "paper") == "paper":
+        lines.append("the float actor has the paper's neurons: on Xylo the bias enters the voltage and the lateral "
+                     "term a decaying current, so the agreement measures that change as well as rounding (train with "
+                     "--neuron-model xylo: docs/xylo.md)")
     sat = ", ".join(netlist.bounds.get("saturating", [])) or "none"
     lines.append(f"16-bit state, saturating by design; blocks whose current can reach saturation: {sat}")
     return "\n".join(lines)

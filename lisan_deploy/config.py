@@ -50,6 +50,35 @@ class Surrogate(Choice):
         return list(Surrogate).index(self)
 
 
+class NeuronModel(Choice):
+    """Where a spiking neuron's bias and lateral input enter it (training/neurons.py states the equations).
+    Both run the same reset, decays, threshold and spikes; with current decay a, r(t) the reset's
+    decayed voltage (fixedpoint/reset.py):
+
+    - `paper`: I(t) = a I(t-1) + W x(t) + b,  V(t) = r(t) + I(t) + W_N O(t-1)   (LISAN eqs. 3, 7, 8).
+      The bias accumulates in the current (a steady drive of b / (1 - a)); the lateral term enters
+      one step's voltage.
+    - `xylo`:  I1(t) = a I1(t-1) + W x(t),  I2(t) = a I2(t-1) + W_N O(t-1),
+               V(t) = r(t) + I1(t) + I2(t) + b                                   (Xylo's IAF neuron).
+      The bias is added to the voltage every step; the lateral term is synapse 2, a current that decays
+      as synapse 1 does. An actor of this model maps onto Xylo with rounding as the only change
+      (docs/xylo.md); the paper's model does not.
+    """
+
+    PAPER = "paper"
+    XYLO = "xylo"
+
+    @property
+    def bias_in_voltage(self) -> bool:
+        """The bias is added to every step's voltage, not to the current."""
+        return self is NeuronModel.XYLO
+
+    @property
+    def lateral_in_current(self) -> bool:
+        """W_N O(t-1) is added to a decaying current, not to one step's voltage."""
+        return self is NeuronModel.XYLO
+
+
 class Backend(Choice):
     """What runs a netlist in closed loop (runtime/backends.py)."""
 
@@ -61,9 +90,10 @@ class Backend(Choice):
 
 # The names of each choice, for flag help texts (lisan-train).
 CODINGS, LATERALS, RESETS, SURROGATES = Coding.values(), LateralTopology.values(), Reset.values(), Surrogate.values()
+NEURON_MODELS = NeuronModel.values()
 # The actor fields that hold a choice, by the enum that names its values.
 ACTOR_CHOICES = {"architecture": Architecture, "coding": Coding, "reset": Reset, "lateral": LateralTopology,
-                 "surrogate": Surrogate}
+                 "surrogate": Surrogate, "neuron_model": NeuronModel}
 
 
 def check_config(what: str, checks: list[tuple[bool, str]]) -> None:
@@ -109,6 +139,9 @@ class ActorConfig:
     # subtracted (soft reset), as Xylo's hidden neurons do (m = 31). 1: the paper's single spike
     # O(t) = [V(t) > Vth]. The output population fires at most one spike a step (Xylo's readout).
     hidden_max_spikes: int = 1
+    # Where the bias and the lateral term enter a neuron (NeuronModel's docstring): the paper's, or
+    # Xylo's (bias on the voltage, lateral weights as a second decaying synaptic current).
+    neuron_model: NeuronModel = NeuronModel.PAPER
     # The training gradient's shape (Surrogate's docstring): the paper's eq. 9 rectangle. The fast
     # sigmoid's tails pass a gradient to every neuron, and under it the output voltages spread far from
     # threshold and whole action populations die (docs/dead-outputs.md).
@@ -204,12 +237,19 @@ class ActorConfig:
         # A configuration written before the surrogate had a choice trained with the rectangle.
         return cls(**{"surrogate": Surrogate.RECTANGLE.value, **d})
 
+    def require_papers_neuron(self, target: str) -> None:
+        """Refuse, in one line, an actor of Xylo's neuron model for a `target` that runs the paper's neuron."""
+        if self.neuron_model is not NeuronModel.PAPER:
+            raise LisanError(f"neuron model {self.neuron_model.value}: {target} runs the paper's neuron (the bias in "
+                             "the current, the lateral term on the voltage); an actor of Xylo's neuron model deploys "
+                             "on Xylo (the xylo target)")
+
     def replace(self, **changes) -> "ActorConfig":
         return dataclasses.replace(self, **changes)
 
 
 # Fields added after configurations were first written, with their defaults (`ActorConfig.to_dict`).
-LATER_FIELDS = {"output_lateral": True, "count_split": 0, "hidden_max_spikes": 1}
+LATER_FIELDS = {"output_lateral": True, "count_split": 0, "hidden_max_spikes": 1, "neuron_model": "paper"}
 
 
 # Paper defaults (LISAN, Table 1): Vth 0.5, a 0.5, b 0.5, T 5, populations 10, hidden 256-256.
@@ -229,7 +269,7 @@ PRESETS: dict[str, dict] = {
     # lateral weights, 2 readout neurons per action without (the readout has no recurrent synapses), T = 8.
     "lisan-xylo": dict(_SPIKING, reset=_SOFT, lateral=_FULL, output_lateral=False, coding=Coding.COUNT,
                        count_split=5, encoder_pop=1, decoder_pop=2, timesteps=8, hidden=(256, 256),
-                       hidden_max_spikes=31),
+                       hidden_max_spikes=31, neuron_model=NeuronModel.XYLO),
 }
 
 

@@ -14,7 +14,7 @@ import itertools
 import pytest
 import torch
 
-from lisan_deploy.config import Surrogate, preset_config
+from lisan_deploy.config import NeuronModel, Surrogate, preset_config
 from lisan_deploy.training.actor import SpikingActor, build_actor
 from lisan_deploy.training.native import native_recurrence
 from lisan_deploy.training.neurons import (NeuronParams, SpikingLayer, SpikingRecurrence, lateral_mask,
@@ -115,6 +115,45 @@ def test_hand_traces_batch_independent():
     for t in range(5):
         v1.append(BETA * v1[-1] + float(i1[t]))
     torch.testing.assert_close(volts[:, 1, 0], torch.tensor(v1[1:]))
+
+
+def xylo_neuron_by_hand(reset: str) -> tuple[list, list]:
+    """V(t) and O(t) of make_layer(reset, "full") in Xylo's neuron model, written as Xylo keeps it: two
+    synaptic currents, I1(t) = a I1(t-1) + W x(t) and I2(t) = a I2(t-1) + W_N O(t-1), the bias added to
+    the voltage, V(t) = r(t) + I1(t) + I2(t) + b; in exact fractions, neuron by neuron."""
+    from fractions import Fraction as Q
+
+    w = [[Q(x).limit_denominator(1 << 20) for x in row] for row in W.tolist()]
+    lat = [[Q(0), Q(-1, 4)], [Q(1, 2), Q(0)]]  # W_LAT with its diagonal masked away
+    b = [Q(x).limit_denominator(1 << 20) for x in B.tolist()]
+    a, beta, vth = Q(A), Q(BETA), Q(VTH)
+    i1, i2, v, o = [Q(0)] * 2, [Q(0)] * 2, [Q(0)] * 2, [0, 0]
+    volts, spikes = [], []
+    for x in X[:, 0].tolist():
+        x = [Q(int(e)) for e in x]
+        i1 = [a * i1[n] + sum(w[n][m] * x[m] for m in range(2)) for n in range(2)]
+        i2 = [a * i2[n] + sum(lat[n][m] * o[m] for m in range(2)) for n in range(2)]
+        r = [beta * v[n] * (1 - o[n]) if reset == "hard" else beta * (v[n] - vth * o[n]) for n in range(2)]
+        v = [r[n] + i1[n] + i2[n] + b[n] for n in range(2)]
+        o = [int(v[n] > vth) for n in range(2)]
+        volts.append([float(e) for e in v])
+        spikes.append(o)
+    return volts, spikes
+
+
+@pytest.mark.parametrize("reset", ["hard", "soft"])
+def test_xylo_neuron_model_equals_two_synapses_by_hand(reset, implementation):
+    """The layer of Xylo's neuron model (one current, the bias as a current input b, b (1 - a), ...)
+    against the two-synapse equations computed exactly: voltages to float32 rounding, every spike equal,
+    and different from the paper's model on the same weights."""
+    layer = make_layer(reset, "full")
+    layer.params = NeuronParams(A, BETA, VTH, WIN, reset, model=NeuronModel.XYLO)
+    volts_hand, spikes_hand = xylo_neuron_by_hand(reset)
+    spikes, volts = layer.trace(X)
+    torch.testing.assert_close(volts[:, 0], torch.tensor(volts_hand), rtol=0, atol=1e-6)
+    assert spikes[:, 0].tolist() == [[float(o) for o in row] for row in spikes_hand]
+    paper_volts = torch.tensor(HAND_TRACES[(reset, "full")][0])
+    assert (volts[:, 0] - paper_volts).abs().max() > 0.1  # the models differ on these weights
 
 
 # -- lateral topologies --------------------------------------------------------------------------------
@@ -301,6 +340,8 @@ CASES = [(p, c, {}) for p, c in itertools.product(SPIKING_PRESETS, ["pop", "pop-
 CASES += [("lisan", c, {"lateral": "band", "lateral_k": 4}) for c in ["pop", "pop-det"]]
 CASES += [("popsan-li", "pop-det", {"lateral": "band", "lateral_k": 6})]
 CASES += [(p, "pop-det", {"surrogate": "fast-sigmoid"}) for p in ("popsan", "lisan")]
+CASES += [(p, c, {"neuron_model": "xylo"})
+          for p, c in (("lisan", "pop-det"), ("lisan", "pop"), ("popsan-li", "pop-det"), ("popsan-sr", "pop-det"))]
 
 
 @pytest.fixture(params=["native", "python"])
@@ -360,14 +401,18 @@ def test_fast_reference_float32_actions_agree():
 # --- the native kernel (csrc/spiking_recurrence.cpp) against the Python loops -----------------------------
 
 
+@pytest.mark.parametrize("model", list(NeuronModel))
 @pytest.mark.parametrize("shape", list(Surrogate))
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("reset,lateral,bursts", [("hard", False, 1), ("soft", False, 1), ("hard", True, 1),
                                                   ("soft", True, 1), ("soft", False, 31), ("soft", True, 31)])
-def test_native_recurrence_equals_python(reset, lateral, bursts, dtype, shape):
+def test_native_recurrence_equals_python(reset, lateral, bursts, dtype, shape, model):
     """Both implementations run the same equations in the same order: the same spikes, voltages and
     gradients, compared element by element (float64: to 1e-12 where BLAS may sum in another order);
-    with bursts (up to 31 spikes a step) too."""
+    with bursts (up to 31 spikes a step) too, and in both neuron models (the lateral term in the voltage
+    or in the current)."""
+    if model is NeuronModel.XYLO and not lateral:
+        pytest.skip("without lateral weights the recurrence is the same in both models (the bias is in F)")
     native = native_recurrence()
     if native is None:
         pytest.skip("native kernel unavailable (no C++ compiler)")
@@ -377,9 +422,9 @@ def test_native_recurrence_equals_python(reset, lateral, bursts, dtype, shape):
     lat = (torch.randn(N, N, generator=g) * 0.3).to(dtype) * lateral_mask(N, "full").to(dtype) if lateral else None
     if bursts > 1:
         ff = ff * 3
-    p = NeuronParams(A, BETA, VTH, WIN, reset, shape, bursts)
+    p = NeuronParams(A, BETA, VTH, WIN, reset, shape, bursts, model)
     s_py, v_py = run_dynamics_python(ff, lat, p)
-    s_nat, v_nat = native.forward(ff, lat, A, BETA, VTH, reset == "hard", bursts)
+    s_nat, v_nat = native.forward(ff, lat, A, BETA, VTH, reset == "hard", bursts, model.lateral_in_current)
     assert 0.05 < (s_py > 0).float().mean() < 0.95  # the comparison sees both spikes and silence
     assert (s_py.max() > 1) == (bursts > 1)
     if lateral:  # the lateral product is BLAS in both, summed in the same place
@@ -390,7 +435,8 @@ def test_native_recurrence_equals_python(reset, lateral, bursts, dtype, shape):
         assert torch.equal(s_nat, s_py) and torch.equal(v_nat, v_py)
     gs = torch.randn(T, Bn, N, generator=g).to(dtype)
     gf_py, gl_py = recurrence_backward_python(gs, s_py, v_py, lat, p)
-    gf_nat, gl_nat = native.backward(gs, s_nat, v_nat, lat, A, BETA, VTH, WIN, reset == "hard", shape.code, bursts)
+    gf_nat, gl_nat = native.backward(gs, s_nat, v_nat, lat, A, BETA, VTH, WIN, reset == "hard", shape.code, bursts,
+                                     model.lateral_in_current)
     tol = 1e-12 if dtype == torch.float64 else 1e-5
     # Bursts' gradients reach tens: an ulp of float32 (the backward rounds as the Python one to a fused
     # multiply-add, see the kernel's header) is then above 1e-5.

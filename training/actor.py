@@ -21,7 +21,7 @@ from .normalizer import RunningNorm
 
 def neuron_params(cfg: ActorConfig, max_spikes: int = 1) -> NeuronParams:
     return NeuronParams(cfg.current_decay, cfg.voltage_decay, cfg.threshold, cfg.surrogate_window, cfg.reset,
-                        cfg.surrogate, max_spikes)
+                        cfg.surrogate, max_spikes, cfg.neuron_model)
 
 
 class SpikingActor(nn.Module):

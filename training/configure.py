@@ -27,7 +27,7 @@ LOOP_FIELDS = ("eval_every", "eval_episodes", "eval_max_steps", "threads")
 # Actor fields a request may set over its preset (the rest follow from the environment or the preset).
 ACTOR_FIELDS = ("hidden", "coding", "encoder_pop", "decoder_pop", "timesteps", "threshold", "current_decay",
                 "voltage_decay", "reset", "lateral", "lateral_k", "lateral_init_std", "surrogate", "surrogate_window",
-                "encoder_threshold", "std_init", "obs_clip")
+                "neuron_model", "encoder_threshold", "std_init", "obs_clip")
 TD3_FIELDS = tuple(f.name for f in dataclasses.fields(TD3Config) if f.name != "critic_hidden")
 
 

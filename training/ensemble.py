@@ -24,15 +24,17 @@ from lisan_deploy.config import Architecture
 
 from .actor import build_actor
 from .critic import TwinCritic
-from .neurons import SpikingRecurrence
+from .neurons import SpikingRecurrence, add_voltage_bias
 
 
-def linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """x_k W_k^T + b_k for each member: (K, R, M), (K, N, M), (K, N) -> (K, R, N). One member takes
-    F.linear, the single-seed module's own operation (so a group of one seed is its single run, bit
-    for bit; a batched product of one matrix can round otherwise where R or N is 1)."""
+def linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
+    """x_k W_k^T + b_k for each member: (K, R, M), (K, N, M), (K, N) or None -> (K, R, N). One member
+    takes F.linear, the single-seed module's own operation (so a group of one seed is its single run,
+    bit for bit; a batched product of one matrix can round otherwise where R or N is 1)."""
     if w.shape[0] == 1:
-        return F.linear(x[0], w[0], b[0]).unsqueeze(0)
+        return F.linear(x[0], w[0], None if b is None else b[0]).unsqueeze(0)
+    if b is None:
+        return torch.bmm(x, w.transpose(1, 2))
     return torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
 
 
@@ -168,7 +170,12 @@ class EnsembleActor(nn.Module):
             lateral = None
             if layer.lateral_weight is not None:
                 lateral = self.weight(f"layers.{i}.lateral_weight") * getattr(self, f"layers_{i}_lateral_mask")
-            drive = self._feedforward(x, w, b, K)
+            if layer.params.model.bias_in_voltage:  # Xylo's neuron model (neurons.py's add_voltage_bias)
+                B = obs.shape[1]
+                drive = add_voltage_bias(self._feedforward(x, w, None, K), b.repeat_interleave(B, 0),
+                                         layer.params.current_decay)
+            else:
+                drive = self._feedforward(x, w, b, K)
             x = SpikingRecurrence.apply(drive, lateral, layer.params)
         dec = self.template.decoder
         T = x.shape[0]
@@ -177,8 +184,8 @@ class EnsembleActor(nn.Module):
         return torch.tanh(pre) * dec.act_limit, drive
 
     @staticmethod
-    def _feedforward(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, K: int) -> torch.Tensor:
-        """W_k x_k(t) + b_k for every member and timestep: (T, K * B, M) -> (T, K * B, N)."""
+    def _feedforward(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, K: int) -> torch.Tensor:
+        """W_k x_k(t) + b_k (b None: W_k x_k(t)) for every member and timestep: (T, K * B, M) -> (T, K * B, N)."""
         T, KB, M = x.shape
         B = KB // K
         if T > 1 and x.stride(0) == 0:  # a time-constant input (graded coding): once, then expanded

@@ -12,6 +12,16 @@ spikes x(t) from the layer below *at the same timestep* (as in PopSAN's code), f
     (or, with NeuronParams.max_spikes = m > 1 and the soft reset, O(t) = min(floor(V(t) / Vth), m):
     every whole multiple of the threshold fires, as Xylo's hidden neurons do)
 
+Xylo's neuron model (NeuronModel.XYLO, lisan_deploy/config.py) moves the bias and the lateral term:
+
+    I(t) = a I(t-1) + W x(t) + W_N O(t-1),   V(t) = r(t) + I(t) + b
+
+where r(t) is the reset's term above: the bias enters every step's voltage, and the lateral input
+joins the current. (Xylo keeps it in a second synapse decaying as the first, I2(t) = a I2(t-1) +
+W_N O(t-1); with equal decays their sum is this one current.) The bias is carried as a current input
+too, b at the first step and b (1 - a) after, which adds exactly b to every step's voltage (real
+arithmetic; the float sums round differently), so the recurrence below has one current in both models.
+
 with I(0) = V(0) = O(0) = 0 at every inference. The backward pass uses a `Surrogate` shape
 for dO/dV: the rectangle [|V - Vth| < window] (eq. 9) or the fast sigmoid; gradients also flow through the
 reset and lateral terms.
@@ -39,7 +49,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from lisan_deploy.config import Surrogate
+from lisan_deploy.config import NeuronModel, Surrogate
 from lisan_deploy.fixedpoint.lif import LateralTopology
 from lisan_deploy.fixedpoint.lif import lateral_mask as fixedpoint_lateral_mask
 from lisan_deploy.fixedpoint.reset import Reset
@@ -59,10 +69,12 @@ class NeuronParams:
     # Spikes per timestep: 1, O = [V > Vth]; m > 1, O = min(floor(V / Vth), m), each one subtracting
     # Vth (soft reset only; ActorConfig.hidden_max_spikes).
     max_spikes: int = 1
+    model: NeuronModel = NeuronModel.PAPER  # where the bias and the lateral term enter (module docstring)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "reset", Reset.parse(self.reset, "reset"))
         object.__setattr__(self, "surrogate", Surrogate.parse(self.surrogate, "surrogate"))
+        object.__setattr__(self, "model", NeuronModel.parse(self.model, "neuron model"))
 
 
 def lateral_mask(n: int, topology: LateralTopology | str, k: int = 8) -> torch.Tensor:
@@ -130,7 +142,8 @@ def run_dynamics(feedforward: torch.Tensor, lateral: torch.Tensor | None, p: Neu
     native = native_recurrence() if _native_can_run(feedforward) else None
     if native is not None:
         spikes, volts = native.forward(feedforward, lateral, p.current_decay, p.voltage_decay, p.threshold,
-                                       p.reset.zeroes_voltage, max_spikes=p.max_spikes)
+                                       p.reset.zeroes_voltage, max_spikes=p.max_spikes,
+                                       lateral_in_current=p.model.lateral_in_current)
         return spikes, volts
     return run_dynamics_python(feedforward, lateral, p)
 
@@ -151,12 +164,14 @@ def run_dynamics_python(feedforward: torch.Tensor, lateral: torch.Tensor | None,
             v.copy_(c)  # V(0) = O(0) = 0
         else:
             c.mul_(a).add_(feedforward[t])
+            if lat_t is not None and p.model.lateral_in_current:  # I(t) += W_N O(t-1)
+                _add_lateral_product(c, spikes[t - 1], lat_t)
             if p.reset.zeroes_voltage:
                 torch.mul(volts[t - 1], beta, out=v).mul_(1.0 - spikes[t - 1]).add_(c)
             else:
                 torch.sub(volts[t - 1], spikes[t - 1], alpha=vth, out=v).mul_(beta).add_(c)
-            if lat_t is not None:  # + W_N O(t-1), summed after the rest as in the native code
-                _add_lateral_product(v, spikes[t - 1], lat_t)
+            if lat_t is not None and not p.model.lateral_in_current:  # V(t) += W_N O(t-1), summed after
+                _add_lateral_product(v, spikes[t - 1], lat_t)             # the rest as in the native code
         if p.max_spikes == 1:
             torch.gt(v, vth, out=spikes[t])
         else:
@@ -191,7 +206,7 @@ def recurrence_backward(grad_spikes, spikes, volts, lateral, p: NeuronParams):
     if native is not None:
         return native.backward(grad_spikes, spikes, volts, lateral, p.current_decay, p.voltage_decay,
                                p.threshold, p.window, p.reset.zeroes_voltage, p.surrogate.code,
-                               max_spikes=p.max_spikes)
+                               max_spikes=p.max_spikes, lateral_in_current=p.model.lateral_in_current)
     return recurrence_backward_python(grad_spikes, spikes, volts, lateral, p)
 
 
@@ -213,7 +228,7 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
     else:
         dv_dv, dv_ds = None, None
     grad_ff = torch.empty_like(volts)
-    grad_v = torch.empty_like(volts) if has_lateral else None  # dL/dV(t), kept for dL/dW_N
+    grad_v = torch.empty_like(volts) if has_lateral and not p.model.lateral_in_current else None  # for dL/dW_N
     dv_next = None  # dL/dV(t+1)
     for t in range(T - 1, -1, -1):
         if dv_next is None:
@@ -225,8 +240,8 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
                 ds = torch.addcmul(grad_spikes[t], dv_next, dv_ds[t])
             else:
                 ds = torch.add(grad_spikes[t], dv_next, alpha=-beta * vth)
-            if lat_w is not None:  # member k: its rows of dL/dV(t+1) through lateral[k]
-                _add_lateral_product(ds, dv_next, lat_w)
+            if lat_w is not None:  # member k: its rows of dL/dV(t+1) (dL/dI(t+1), Xylo's) through lateral[k]
+                _add_lateral_product(ds, grad_ff[t + 1] if p.model.lateral_in_current else dv_next, lat_w)
             dv = ds.mul_(surr[t])
             if dv_dv is not None:
                 dv.addcmul_(dv_next, dv_dv[t])
@@ -238,16 +253,25 @@ def recurrence_backward_python(grad_spikes, spikes, volts, lateral, p: NeuronPar
         dv_next = dv
     if not has_lateral:
         return grad_ff, None
-    # dL/dW_N = sum_t dL/dV(t+1)^T O(t), one matrix product over all timesteps per member (its rows of all
-    # timesteps: (T-1, K, B/K, N) -> (K, (T-1) B/K, N)); one (N, N) matrix is one member.
+    # dL/dW_N = sum_t dL/dV(t+1)^T O(t) (dL/dI(t+1) in Xylo's model), one matrix product over all timesteps
+    # per member (its rows of all timesteps: (T-1, K, B/K, N) -> (K, (T-1) B/K, N)); one (N, N) matrix is
+    # one member.
     k = max(members, 1)
 
     def by_member(x):
         return x.reshape(T - 1, k, B // k, N).permute(1, 0, 2, 3).reshape(k, (T - 1) * (B // k), N)
 
-    gv, sp = by_member(grad_v[1:]), by_member(spikes[:-1])
+    gv, sp = by_member((grad_ff if p.model.lateral_in_current else grad_v)[1:]), by_member(spikes[:-1])
     grad_lat = torch.stack([_own(gv[j]).t() @ _own(sp[j]) for j in range(k)])
     return grad_ff, (grad_lat if members else grad_lat[0])
+
+
+def add_voltage_bias(wx: torch.Tensor, bias: torch.Tensor, a: float) -> torch.Tensor:
+    """W x(t) (T, B, N) plus the current input that adds the bias b to every step's voltage in Xylo's
+    neuron model: b at the first step, b (1 - a) after (module docstring). `bias` (N,), or (B, N)."""
+    steps = torch.full((wx.shape[0], 1, 1), 1.0 - a, dtype=wx.dtype, device=wx.device)
+    steps[0] = 1.0
+    return wx + steps * bias
 
 
 class SpikingLayer(nn.Module):
@@ -272,8 +296,12 @@ class SpikingLayer(nn.Module):
         return None if self.lateral_weight is None else self.lateral_weight * self.lateral_mask
 
     def feedforward(self, x: torch.Tensor) -> torch.Tensor:
-        """W x(t) + b for all timesteps at once; a time-constant input (graded coding) is computed once."""
+        """W x(t) + b for all timesteps at once; a time-constant input (graded coding) is computed once.
+        In Xylo's neuron model the bias term is b at the first step and b (1 - a) after (module docstring)."""
         T, B, M = x.shape
+        if self.params.model.bias_in_voltage:
+            wx = nn.functional.linear(x.reshape(T * B, M), self.ff.weight).view(T, B, -1)
+            return add_voltage_bias(wx, self.ff.bias, self.params.current_decay)
         if T > 1 and x.stride(0) == 0:
             return self.ff(x[0]).unsqueeze(0).expand(T, B, -1)
         return self.ff(x.reshape(T * B, M)).view(T, B, -1)

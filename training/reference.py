@@ -1,6 +1,8 @@
 """A plain per-timestep implementation of the PopSAN network, written as PopSAN's public code is.
 
-It loops over timesteps and, inside, over layers, with one autograd node per operation. It exists as
+It loops over timesteps and, inside, over layers, with one autograd node per operation; the neuron is
+the paper's or, for an actor of Xylo's neuron model, Xylo's (bias on the voltage, lateral weights in
+the current: lisan_deploy.config.NeuronModel), each written out as its equations read. It exists as
 the independent baseline that the fast implementation in `neurons.py` is tested against (same spikes,
 same gradients) and benchmarked against (`benchmarks/bench_training.py`). It takes its parameters from
 a `SpikingActor`, so both run the very same weights.
@@ -11,6 +13,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from lisan_deploy.config import NeuronModel
 from lisan_deploy.fixedpoint.encoder import Coding
 
 from .actor import SpikingActor
@@ -20,6 +23,7 @@ from .surrogate import SpikeFunction, ThresholdST
 def reference_policy(actor: SpikingActor, obs_normed: torch.Tensor, record: bool = False):
     cfg = actor.config
     a, beta, vth, win = cfg.current_decay, cfg.voltage_decay, cfg.threshold, cfg.surrogate_window
+    xylo = cfg.neuron_model is NeuronModel.XYLO
     B = obs_normed.shape[0]
     stim = actor.encoder.stimulation(obs_normed)  # the receptive fields are shared code, the coding is not
     theta = actor.encoder.threshold
@@ -39,13 +43,18 @@ def reference_policy(actor: SpikingActor, obs_normed: torch.Tensor, record: bool
             raise ValueError(f"the reference implements the pop and pop-det codings, not {cfg.coding.value!r}")
         for i, layer in enumerate(actor.layers):
             c, v, s = states[i]
-            c = c * a + F.linear(x, layer.ff.weight, layer.ff.bias)
+            lat = layer.effective_lateral()
+            if xylo:  # Xylo's neuron model: the lateral term in the current, the bias on the voltage
+                c = c * a + F.linear(x, layer.ff.weight) + (0.0 if lat is None else F.linear(s, lat))
+            else:
+                c = c * a + F.linear(x, layer.ff.weight, layer.ff.bias)
             if cfg.reset.zeroes_voltage:
                 v = v * beta * (1.0 - s) + c
             else:
                 v = (v - s * vth) * beta + c
-            lat = layer.effective_lateral()
-            if lat is not None:
+            if xylo:
+                v = v + layer.ff.bias
+            elif lat is not None:
                 v = v + F.linear(s, lat)
             s = SpikeFunction.apply(v, vth, win, cfg.surrogate)
             states[i] = [c, v, s]

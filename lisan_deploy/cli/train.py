@@ -7,8 +7,8 @@ import dataclasses
 import sys
 from typing import Sequence
 
-from lisan_deploy.config import (CODINGS, DEFAULT_STEPS, LATERALS, PRESETS, RESETS, SPIKING_TD3_DEFAULTS, SURROGATES,
-                                 FineTuneMethod, TD3Config)
+from lisan_deploy.config import (CODINGS, DEFAULT_STEPS, LATERALS, NEURON_MODELS, PRESETS, RESETS, SPIKING_TD3_DEFAULTS,
+                                 SURROGATES, FineTuneMethod, TD3Config)
 from lisan_deploy.envs import SHORT_NAMES
 from lisan_deploy.errors import LisanError
 from lisan_deploy.fixedpoint.profile import Target
@@ -44,6 +44,10 @@ ACTOR_FLAGS = {
                              "docs/dead-outputs.md)"),
     "surrogate_window": (float, None, "half-width w of the surrogate gradient: the rectangle [|V - Vth| < w], "
                                       "the fast sigmoid 1/(1 + |V - Vth|/w)^2 (default: 0.5)"),
+    "neuron_model": (str, None, f"where a neuron's bias and lateral term enter: {', '.join(NEURON_MODELS)} (paper: "
+                                "the bias in the current, the lateral term on one step's voltage, eqs. 3 and 8; xylo: "
+                                "the bias on every step's voltage, the lateral term a decaying current, as Xylo's "
+                                "neuron; default: the preset's, xylo in lisan-xylo; docs/xylo.md)"),
     "encoder_threshold": (float, None, "encoder threshold (default: 0.999)"),
     "std_init": (float, None, "initial receptive-field std (default: sqrt(0.15))"),
     "obs_clip": (float, None, "clip of the normalised observation (default: 3)"),

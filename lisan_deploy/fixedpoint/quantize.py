@@ -202,6 +202,7 @@ def quantize_actor(spec: FloatActorSpec, bits: int, weight_shifts: tuple[int, ..
     if cfg.hidden_max_spikes > 1:
         raise LisanError(f"hidden_max_spikes {cfg.hidden_max_spikes}: a lisan-int32 neuron fires one spike a step; "
                          "an actor of bursting neurons maps onto Xylo only (the xylo target)")
+    cfg.require_papers_neuron("the lisan-int32 profile")
     names = [f"hidden{i + 1}" for i in range(len(cfg.hidden))] + ["output"]
     layers = tuple(
         quantize_layer(name, layer, cfg, bits, input_shift=STIM_BITS if (i == 0 and cfg.coding.graded) else 0,

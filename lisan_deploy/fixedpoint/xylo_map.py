@@ -14,7 +14,10 @@ a = 1 - 2^-dash_syn (the step's input decays with the current) and the stage shi
 Each stage's K is the largest in 0..8 at which, for every neuron it feeds, the threshold stays within
 THRESHOLD_TARGET (2^11: room for 16 thresholds of voltage in int16) and the current that one event per
 source and step builds up before its decay, sum|w| 2^K / (1 - a), within int16 (bursts of several
-spikes still saturate, as on the chip). Lateral weights decay with the feed-forward current's shift.
+spikes still saturate, as on the chip), and at which the median neuron's largest feed-forward weight
+keeps at least half the int8 range (where another term of S_i binds, a larger K only shrinks the
+weights: hidden1's S_i is often set by its lateral weights at the recurrent stage's shift).
+Lateral weights decay with the feed-forward current's shift.
 A hard-reset actor (PopSAN) runs with Xylo's subtractive reset, the chip's only one. What does not fit
 is refused in one line naming the limit (`XyloLimits`).
 """
@@ -124,6 +127,10 @@ def choose_shifts(spec, a: float, limit: int) -> dict[str, int]:
     def fits(layers, k_ff, k_rec, events=1) -> bool:
         for x in layers:
             scale = neuron_state_scales(x, vth, a, k_ff, k_rec, limit)
+            # A larger shift only helps while the feed-forward weights set S; beyond, they shrink.
+            ff_cap = limit * a * 2.0 ** k_ff / np.maximum(_row_max(x.weight, len(scale)), 1e-300)
+            if np.median(scale / ff_cap) < 0.5 and k_ff > 0:
+                return False
             steady = np.abs(x.weight).sum(1) * events * scale / (a * (1 - a))  # sum|w| n 2^K / (1 - a), state units
             if x.lateral is not None:
                 steady = np.maximum(steady, np.abs(x.lateral).sum(1) * scale / (a * (1 - a)))

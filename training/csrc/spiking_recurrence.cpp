@@ -110,21 +110,24 @@ void forward_independent(const S* __restrict ff, S* __restrict volts, S* __restr
   }
 }
 
-// Forward, one timestep t >= 1 with the lateral input lat = W_N O(t-1), elements [lo, hi).
-template <typename S, bool HARD, bool BURST>
+// Forward, one timestep t >= 1 with the lateral input lat = W_N O(t-1), elements [lo, hi). LAT_CUR (Xylo's
+// neuron model): the lateral input joins the current, I(t) = a I(t-1) + F(t) + W_N O(t-1), rather than
+// the voltage.
+template <typename S, bool HARD, bool BURST, bool LAT_CUR>
 void forward_step(const S* __restrict f, S* __restrict c, const S* __restrict v_prev,
                   const S* __restrict s_prev, const S* __restrict lat, S* __restrict v, S* __restrict s,
                   int64_t lo, int64_t hi, S a, S beta, S vth, S m) {
   for (int64_t i = lo; i < hi; ++i) {
-    const S ci = c[i] * a + f[i];
-    const S vi = (HARD ? (v_prev[i] * beta) * (S(1) - s_prev[i]) : (v_prev[i] - s_prev[i] * vth) * beta)
-                 + ci + lat[i];                                          // + W_N O(t-1)
+    const S ci = LAT_CUR ? (c[i] * a + f[i]) + lat[i] : c[i] * a + f[i];
+    const S vr = HARD ? (v_prev[i] * beta) * (S(1) - s_prev[i]) : (v_prev[i] - s_prev[i] * vth) * beta;
+    const S vi = LAT_CUR ? vr + ci : (vr + ci) + lat[i];                 // + W_N O(t-1)
     c[i] = ci, v[i] = vi, s[i] = spikes_at<S, BURST>(vi, vth, m);
   }
 }
 
 // Backward, one timestep t < T-1 (dv_next = dL/dV(t+1), gf_next = dL/dI(t+1), lat_back =
-// (dL/dV(t+1)) W_N), elements [lo, hi). Writes dL/dV(t) to dv and dL/dI(t) to gf.
+// (dL/dV(t+1)) W_N, or (dL/dI(t+1)) W_N in Xylo's neuron model), elements [lo, hi). Writes dL/dV(t) to dv
+// and dL/dI(t) to gf.
 template <typename S, bool HARD, int SHAPE, bool BURST>
 void backward_step(const S* __restrict g, const S* __restrict v, const S* __restrict s,
                    const S* __restrict dv_next, const S* __restrict gf_next, const S* __restrict lat_back,
@@ -232,7 +235,8 @@ void check_operand(const at::Tensor& x, const char* what) {
 
 // feedforward (T, B, N), lateral none, (N, N) or (K, N, N) -> {spikes, volts}, both (T, B, N).
 std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional<at::Tensor> lateral,
-                                           double a, double beta, double vth, bool hard, int64_t max_spikes) {
+                                           double a, double beta, double vth, bool hard, int64_t max_spikes,
+                                           bool lateral_in_current) {
   TORCH_CHECK(feedforward.dim() == 3 && feedforward.size(0) >= 1, "feedforward must be (T >= 1, B, N)");
   TORCH_CHECK(max_spikes >= 1 && (max_spikes == 1 || !hard), "max_spikes must be 1, or above 1 with the soft reset");
   const bool burst = max_spikes > 1;
@@ -266,8 +270,11 @@ std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional
     for (int64_t t = 1; t < T; ++t) {
       lateral_product(lat_in, spikes[t - 1], lat_t);
       at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
-        const auto f = burst ? forward_step<S, false, true>
-                             : (hard ? forward_step<S, true, false> : forward_step<S, false, false>);
+        const auto f = lateral_in_current
+            ? (burst ? forward_step<S, false, true, true>
+                     : (hard ? forward_step<S, true, false, true> : forward_step<S, false, false, true>))
+            : (burst ? forward_step<S, false, true, false>
+                     : (hard ? forward_step<S, true, false, false> : forward_step<S, false, false, false>));
         f(F + t * n, C, V + (t - 1) * n, O + (t - 1) * n, L, V + t * n, O + t * n, lo, hi, sa, sb, sv, sm);
       });
     }
@@ -279,7 +286,7 @@ std::vector<at::Tensor> recurrence_forward(at::Tensor feedforward, c10::optional
 std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor spikes, at::Tensor volts,
                                             c10::optional<at::Tensor> lateral, double a, double beta,
                                             double vth, double window, bool hard, int64_t shape,
-                                            int64_t max_spikes) {
+                                            int64_t max_spikes, bool lateral_in_current) {
   TORCH_CHECK(shape == 0 || shape == 1, "surrogate shape must be 0 (rectangle) or 1 (fast sigmoid)");
   TORCH_CHECK(max_spikes >= 1 && (max_spikes == 1 || !hard), "max_spikes must be 1, or above 1 with the soft reset");
   const bool burst = max_spikes > 1;
@@ -328,7 +335,8 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
       GF[(T - 1) * n + i] = DV[(T - 1) * n + i];
     }
     for (int64_t t = T - 2; t >= 0; --t) {
-      lateral_product(lat_back, grad_v[t + 1], lat_w);  // dL/dO(t) through W_N O(t)
+      // dL/dO(t) through W_N O(t): into V(t+1), or into I(t+1) in Xylo's neuron model
+      lateral_product(lat_back, lateral_in_current ? grad_ff[t + 1] : grad_v[t + 1], lat_w);
       at::parallel_for(0, n, kGrain, [&](int64_t lo, int64_t hi) {
         const auto f = burst ? (shape ? backward_step<S, false, 1, true> : backward_step<S, false, 0, true>)
                      : hard  ? (shape ? backward_step<S, true, 1, false> : backward_step<S, true, 0, false>)
@@ -337,13 +345,14 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
           sa, sb, sv, sw, thr, max_spikes);
       });
     }
-    // dL/dW_N = sum_t dL/dV(t+1)^T O(t), one product over all timesteps per member (its rows of all
-    // timesteps: (T-1, K, B/K, N) -> (K, (T-1) B/K, N)); one (N, N) matrix is one member.
+    // dL/dW_N = sum_t dL/dV(t+1)^T O(t) (dL/dI(t+1) in Xylo's neuron model), one product over all
+    // timesteps per member (its rows of all timesteps: (T-1, K, B/K, N) -> (K, (T-1) B/K, N)); one (N, N)
+    // matrix is one member.
     const int64_t K = std::max<int64_t>(members, 1), m = B / K;
     auto by_member = [&](const at::Tensor& x) {
       return x.reshape({T - 1, K, m, N}).permute({1, 0, 2, 3}).reshape({K, (T - 1) * m, N});
     };
-    auto gv = by_member(grad_v.slice(0, 1)), sp = by_member(spikes.slice(0, 0, T - 1));
+    auto gv = by_member((lateral_in_current ? grad_ff : grad_v).slice(0, 1)), sp = by_member(spikes.slice(0, 0, T - 1));
     grad_lat = at::empty({K, N, N}, volts.options());
     for (int64_t k = 0; k < K; ++k) grad_lat[k].copy_(own(gv[k]).t().mm(own(sp[k])));
     if (!members) grad_lat = grad_lat[0];
@@ -354,8 +363,10 @@ std::vector<at::Tensor> recurrence_backward(at::Tensor grad_spikes, at::Tensor s
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   namespace py = pybind11;
   m.def("forward", &recurrence_forward, "spiking recurrence, forward", py::arg("feedforward"), py::arg("lateral"),
-        py::arg("a"), py::arg("beta"), py::arg("vth"), py::arg("hard"), py::arg("max_spikes") = 1);
+        py::arg("a"), py::arg("beta"), py::arg("vth"), py::arg("hard"), py::arg("max_spikes") = 1,
+        py::arg("lateral_in_current") = false);
   m.def("backward", &recurrence_backward, "spiking recurrence, closed-form backward", py::arg("grad_spikes"),
         py::arg("spikes"), py::arg("volts"), py::arg("lateral"), py::arg("a"), py::arg("beta"), py::arg("vth"),
-        py::arg("window"), py::arg("hard"), py::arg("shape"), py::arg("max_spikes") = 1);
+        py::arg("window"), py::arg("hard"), py::arg("shape"), py::arg("max_spikes") = 1,
+        py::arg("lateral_in_current") = false);
 }
