@@ -12,6 +12,7 @@ spikes x(t) from the layer below *at the same timestep* (as in PopSAN's code), f
     (or, with NeuronParams.max_spikes = m > 1 and the soft reset, O(t) = min(floor(V(t) / Vth), m):
     every whole multiple of the threshold fires, as Xylo's hidden neurons do)
 
+with I(0) = V(0) = O(0) = 0 at every inference (the paper's neuron model, NeuronModel.PAPER).
 Xylo's neuron model (NeuronModel.XYLO, lisan_deploy/config.py) moves the bias and the lateral term:
 
     I(t) = a I(t-1) + W x(t) + W_N O(t-1),   V(t) = r(t) + I(t) + b
@@ -22,7 +23,7 @@ W_N O(t-1); with equal decays their sum is this one current.) The bias is carrie
 too, b at the first step and b (1 - a) after, which adds exactly b to every step's voltage (real
 arithmetic; the float sums round differently), so the recurrence below has one current in both models.
 
-with I(0) = V(0) = O(0) = 0 at every inference. The backward pass uses a `Surrogate` shape
+The backward pass uses a `Surrogate` shape
 for dO/dV: the rectangle [|V - Vth| < window] (eq. 9) or the fast sigmoid; gradients also flow through the
 reset and lateral terms.
 
