@@ -95,7 +95,7 @@ FLAGS = [
     # actor overrides
     "--hidden", "--coding", "--encoder-pop", "--decoder-pop", "--timesteps", "--threshold", "--current-decay",
     "--voltage-decay", "--reset", "--lateral", "--lateral-k", "--lateral-init-std", "--surrogate", "--surrogate-window",
-    "--encoder-threshold", "--std-init", "--obs-clip",
+    "--neuron-model", "--encoder-threshold", "--std-init", "--obs-clip",
     # TD3
     "--actor-lr", "--critic-lr", "--batch-size", "--gamma", "--tau", "--policy-delay", "--buffer-size",
     "--expl-noise", "--target-noise", "--noise-clip", "--start-steps", "--update-after", "--update-every",
