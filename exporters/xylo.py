@@ -136,7 +136,7 @@ def xylo_summary(netlist, content_hash: str) -> str:
     if netlist.provenance.get("neuron_model", "paper") == "paper":
         lines.append("the float actor has the paper's neurons: on Xylo the bias enters the voltage and the lateral "
                      "term a decaying current, so the agreement measures that change as well as rounding (train with "
-                     "--neuron-model xylo: docs/xylo.md)")
+                     "neuron_model xylo: docs/xylo.md)")
     sat = ", ".join(netlist.bounds.get("saturating", [])) or "none"
     lines.append(f"16-bit state, saturating by design; blocks whose current can reach saturation: {sat}")
     return "\n".join(lines)
