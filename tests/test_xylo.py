@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from _xylo import random_rasters, small_spec, xylosim_trace
-from lisan_deploy.fixedpoint.xylo import STATE_MAX, STATE_MIN, decayed, run_blocks
+from lisan_deploy.fixedpoint.xylo import STATE_MAX, STATE_MIN, decayed, run_blocks, saturating_sum
 from lisan_deploy.fixedpoint.xylo_map import XYLO_AUDIO2, XYLOSIM_ONLY
 from lisan_deploy.netlist import Netlist, build_xylo_netlist
 from lisan_deploy.runtime.engine import Engine, xylo_input
@@ -35,6 +35,18 @@ def test_shift_decay_by_hand():
     assert decayed(x, 1).tolist() == [3, 2, 2, 0, 0, 0, -1, -1, -2, 16384, -16384]
     assert decayed(x, 2).tolist() == [4, 3, 2, 0, 0, 0, -1, -2, -3, 24576, -24576]
     assert decayed(np.array([100, -100, 7]), 0).tolist() == [0, 0, 0]  # d = 0 keeps nothing
+
+
+def test_saturating_sum_equals_the_adds_in_order():
+    # by hand: 30000 + 5000 saturates at 32767, - 40000 gives -7233; the plain sum would be -5000
+    assert saturating_sum(np.array([30000]), np.array([[5000, -40000]])).tolist() == [-7233]
+    rng = np.random.default_rng(3)
+    for m in (1, 2, 3, 5, 64, 255, 256):  # odd lengths pad with the identity map
+        start, terms = rng.integers(STATE_MIN, STATE_MAX + 1, 400), rng.integers(-40000, 40000, (400, m))
+        acc = start.copy()
+        for k in range(m):
+            acc = np.clip(acc + terms[:, k], STATE_MIN, STATE_MAX)
+        assert np.array_equal(saturating_sum(start, terms), acc), m
 
 
 CASES = {"lisan": ("lisan", 1.0), "popsan": ("popsan", 1.0), "saturating lisan": ("lisan", 8.0)}

@@ -80,7 +80,7 @@ def accumulate(i0: np.ndarray, n: np.ndarray, w: np.ndarray, pos_t: np.ndarray, 
     parts, transposed, float64 (their products are exact: every sum is far below 2^53).
 
     Where no partial sum can leave the int16 range (i0 plus all positive contributions, and plus all
-    negative ones, both inside it) the result is the plain sum; elsewhere the adds run in order."""
+    negative ones, both inside it) the result is the plain sum; elsewhere `saturating_sum` runs the adds."""
     x = n.astype(np.float64)
     pos = (x @ pos_t).astype(np.int64)
     neg = (x @ neg_t).astype(np.int64)
@@ -88,12 +88,35 @@ def accumulate(i0: np.ndarray, n: np.ndarray, w: np.ndarray, pos_t: np.ndarray, 
     unsafe = (i0 + pos > STATE_MAX) | (i0 + neg < STATE_MIN)
     if unsafe.any():
         b, k = np.nonzero(unsafe)
-        acc = i0[b, k].copy()
-        counts = n[b].astype(np.int64)
-        for m in range(n.shape[1]):
-            acc = np.clip(acc + counts[:, m] * w[k, m], STATE_MIN, STATE_MAX)
-        out[b, k] = acc
+        counts = n.astype(np.int64)
+        for c in range(0, b.size, _ROWS_AT_ONCE):
+            bc, kc = b[c:c + _ROWS_AT_ONCE], k[c:c + _ROWS_AT_ONCE]
+            out[bc, kc] = saturating_sum(i0[bc, kc], counts[bc] * w[kc])
     return out
+
+
+_ROWS_AT_ONCE = 2048  # rows of (rows, M) int64 terms held at once by `accumulate`
+_UNBOUNDED = 1 << 62  # the identity map's bounds: beyond every sum of int16 terms
+
+
+def saturating_sum(start: np.ndarray, terms: np.ndarray) -> np.ndarray:
+    """clip(...clip(clip(start + t_0) + t_1)... + t_(M-1)), each add saturating to int16, per row:
+    start (R,), terms (R, M) int64.
+
+    Each add is the map x -> clip(x + a, lo, hi), and such maps compose into one of the same form:
+    clip(clip(x + a1, lo1, hi1) + a2, lo2, hi2) = clip(x + a1 + a2, clip(lo1 + a2, lo2, hi2),
+    clip(hi1 + a2, lo2, hi2)). Composing neighbours pairwise takes log2(M) array operations instead of M
+    in-order adds; the integers are the same."""
+    a = terms
+    lo = np.full_like(a, STATE_MIN)
+    hi = np.full_like(a, STATE_MAX)
+    while a.shape[1] > 1:
+        if a.shape[1] % 2:  # the identity map, last
+            a, lo, hi = (np.pad(x, ((0, 0), (0, 1)), constant_values=v) for x, v in
+                         ((a, 0), (lo, -_UNBOUNDED), (hi, _UNBOUNDED)))
+        a1, a2, lo1, lo2, hi1, hi2 = a[:, 0::2], a[:, 1::2], lo[:, 0::2], lo[:, 1::2], hi[:, 0::2], hi[:, 1::2]
+        a, lo, hi = a1 + a2, np.clip(lo1 + a2, lo2, hi2), np.clip(hi1 + a2, lo2, hi2)
+    return np.clip(start + a[:, 0], lo[:, 0], hi[:, 0])
 
 
 @dataclass(frozen=True)
