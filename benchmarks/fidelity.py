@@ -81,9 +81,10 @@ def main() -> int:
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
     obs = rollout_observations(torch_policy(actor), env_id, 1, 1000, 1000)
     float_returns = episode_returns(torch_policy(actor), env_id, seeds, args.max_steps)
-    result = {"actor": name, "env_id": env_id, "seeds": [seeds[0], seeds[-1]], "versions": environment_versions(),
+    extra = ("xylosim",) if args.backend == "xylosim" else ()
+    result = {"actor": name, "env_id": env_id, "seeds": [seeds[0], seeds[-1]], "versions": environment_versions(extra),
               "float_returns": float_returns.tolist(), "float_return_mean": float(float_returns.mean()), "rows": []}
-    print(versions_line())
+    print(versions_line(extra))
     print(f"{name}: float return {float_returns.mean():.1f} over seeds {seeds[0]}..{seeds[-1]}", flush=True)
     print(f"{'integer actor':<44} {'return [95% CI]':>24} {'of float [95% CI]':>24} {'catastrophes':>13}  "
           "spike agreement per layer   action err", flush=True)

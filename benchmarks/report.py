@@ -13,13 +13,13 @@ def add_json_flag(p: argparse.ArgumentParser) -> None:
                    help="also write the results as JSON to PATH (to stdout without PATH)")
 
 
-def print_report(table: str, results: dict, json_target: str | None) -> None:
-    """The table on stdout, under the versions it was measured with; the results (versions included) as
-    JSON on stdout (`-`) or, atomically, in a file."""
+def print_report(table: str, results: dict, json_target: str | None, extra: tuple[str, ...] = ()) -> None:
+    """The table on stdout, under the versions it was measured with (`extra`: packages beside the usual
+    ones, e.g. xylosim); the results (versions included) as JSON on stdout (`-`) or, atomically, in a file."""
     from lisan_deploy.provenance import environment_versions, versions_line
 
-    results = dict(results, versions=environment_versions())
-    print(versions_line())
+    results = dict(results, versions=environment_versions(extra))
+    print(versions_line(extra))
     print(table)
     if json_target == "-":
         print(json.dumps(results, indent=2))

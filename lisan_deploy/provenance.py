@@ -16,10 +16,11 @@ from pathlib import Path
 PACKAGES = ("numpy", "torch", "mujoco", "gymnasium", "onnxruntime")
 
 
-def environment_versions() -> dict[str, str]:
-    """{"python": "3.11.7", "numpy": "2.4.6", ...}; a package that is not installed is "absent"."""
+def environment_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    """{"python": "3.11.7", "numpy": "2.4.6", ...}, and the `extra` packages a figure also depends on
+    (e.g. xylosim); a package that is not installed is "absent"."""
     versions = {"python": platform.python_version()}
-    for name in PACKAGES:
+    for name in PACKAGES + tuple(extra):
         try:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -27,9 +28,9 @@ def environment_versions() -> dict[str, str]:
     return versions
 
 
-def versions_line() -> str:
+def versions_line(extra: tuple[str, ...] = ()) -> str:
     """One line for the top of a results file: `# versions: python 3.11.7, numpy 2.4.6, ...`."""
-    return "# versions: " + ", ".join(f"{k} {v}" for k, v in environment_versions().items())
+    return "# versions: " + ", ".join(f"{k} {v}" for k, v in environment_versions(extra).items())
 
 
 def file_sha256(path: str | Path) -> str:
