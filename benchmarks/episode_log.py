@@ -67,25 +67,54 @@ class EpisodeLog:
 
 
 def logged_returns(log: EpisodeLog | None, row: str, policy: Callable, env_id: str, seeds: list[int],
-                   max_steps: int) -> np.ndarray:
+                   max_steps: int, workers: int = 1) -> np.ndarray:
     """One return per seed, in order: those in the log as they are, the rest run now (with a progress
-    bar on stderr) and logged as each episode ends."""
-    from lisan_deploy.rollout import episode_returns
-
+    bar on stderr; over `workers` forked processes where more than 1) and logged as each episode ends.
+    An episode's return depends on its seed only, so the workers change no return."""
     done = log.returns(row) if log is not None else {}
     todo = [s for s in seeds if s not in done]
     with tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=row, unit="episode", file=sys.stderr,
               leave=False) as bar:
-        pending = iter(todo)
-
-        def record(ret: float, _length: int) -> None:
-            seed = next(pending)
+        for seed, ret in _episodes(policy, env_id, todo, max_steps, workers):
             if log is not None:
                 log.add(row, seed, ret)
             else:
                 done[seed] = ret
             bar.update()
-
-        if todo:
-            episode_returns(policy, env_id, todo, max_steps, on_episode=record)
     return np.asarray([done[s] for s in seeds])
+
+
+_JOB: tuple | None = None  # (policy, env_id, max_steps) of the forked workers; a fork inherits it
+_ENV = None                # each worker's environment
+
+
+def _episodes(policy: Callable, env_id: str, seeds: list[int], max_steps: int, workers: int):
+    """(seed, return) of every seed, as each episode ends."""
+    global _JOB
+    if workers <= 1 or len(seeds) <= 1:
+        from lisan_deploy.envs import make_env
+        from lisan_deploy.rollout import run_episode
+
+        env = make_env(env_id)
+        try:
+            for seed in seeds:
+                yield seed, run_episode(policy, env, seed, max_steps)[0]
+        finally:
+            env.close()
+        return
+    import multiprocessing
+
+    _JOB = (policy, env_id, max_steps)  # a policy (an engine, xylosim's layer) need not pickle: forks copy it
+    with multiprocessing.get_context("fork").Pool(min(workers, len(seeds))) as pool:
+        yield from pool.imap_unordered(_episode_in_worker, seeds)
+
+
+def _episode_in_worker(seed: int) -> tuple[int, float]:
+    global _ENV
+    from lisan_deploy.envs import make_env
+    from lisan_deploy.rollout import run_episode
+
+    policy, env_id, max_steps = _JOB
+    if _ENV is None:
+        _ENV = make_env(env_id)
+    return seed, run_episode(policy, _ENV, seed, max_steps)[0]

@@ -5,7 +5,7 @@
     python benchmarks/fidelity.py --popsan ../shared/external/popsan-halfcheetah --bits 8 6 4
     python benchmarks/fidelity.py --checkpoint runs/lisan-xylo-hopper-s0/best.pt --bits --xylo \
         --fine-tuned runs/lisan-xylo-hopper-int8/best.pt --backend xylosim        # on SynSense's simulator
-    options: --episodes 100 --first-seed 0 (seeds 0..99) --json out.json
+    options: --episodes 100 --first-seed 0 (seeds 0..99) --json out.json --workers 2
 
 Rows: the float actor; its post-training export at each --bits (the exporter's choice of everything);
 each --fine-tuned checkpoint (a fixed-point checkpoint of lisan-train --fixed-point, run as the netlist
@@ -19,7 +19,8 @@ spike (bit for bit the numpy engine's, tests/test_xylo.py), the rest on the nump
 
 With --json, every episode's return is appended to JSON.episodes.jsonl as it ends (benchmarks/
 episode_log.py): a run that is killed part-way and started again with the same command runs only the
-episodes that log lacks. A progress bar per row goes to stderr.
+episodes that log lacks. A progress bar per row goes to stderr; --workers N runs N episodes at a time
+in forked processes (an episode's return depends on its seed only).
 """
 
 from __future__ import annotations
@@ -57,6 +58,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--xylo", action="store_true", help="also the post-training xylo-v2 mapping at 8 bits")
     p.add_argument("--backend", choices=["numpy", "xylosim"], default="numpy",
                    help="what runs the episodes of xylo-v2 rows (lisan-int32 rows: the numpy engine)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes that run episodes side by side (the returns do not depend on it)")
     p.add_argument("--json", default=None,
                    help="also write the figures to this JSON file; every episode's return is kept in "
                         "JSON.episodes.jsonl as it ends, and the same command started again runs only the "
@@ -109,7 +112,8 @@ def episode_log(args):
     if not args.json:
         return None
     inputs = [args.checkpoint] if args.checkpoint else [str(Path(args.popsan) / "actor_state_dict.pt")]
-    header = {"benchmark": "fidelity", "args": {k: v for k, v in sorted(vars(args).items()) if k != "json"},
+    header = {"benchmark": "fidelity", "args": {k: v for k, v in sorted(vars(args).items())
+                                                if k not in ("json", "workers")},
               "sha256": {p: file_sha256(p) for p in inputs + list(args.fine_tuned)}}
     return EpisodeLog(f"{args.json}.episodes.jsonl", header)
 
@@ -130,7 +134,7 @@ def main(argv=None) -> int:
     log = episode_log(args)
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
     obs = rollout_observations(torch_policy(actor), env_id, 1, 1000, 1000)
-    float_returns = logged_returns(log, "float", torch_policy(actor), env_id, seeds, args.max_steps)
+    float_returns = logged_returns(log, "float", torch_policy(actor), env_id, seeds, args.max_steps, args.workers)
     extra = ("xylosim",) if args.backend == "xylosim" else ()
     result = {"actor": name, "env_id": env_id, "seeds": [seeds[0], seeds[-1]], "versions": environment_versions(extra),
               "float_returns": float_returns.tolist(), "float_return_mean": float(float_returns.mean()), "rows": []}
@@ -146,7 +150,7 @@ def main(argv=None) -> int:
             runner = make_backend("xylosim", engine.netlist, "", "")
             label += " (xylosim)"
         returns = logged_returns(log, label, lambda o, runner=runner: runner.run(o[None]).action[0], env_id, seeds,
-                                 args.max_steps)
+                                 args.max_steps, args.workers)
         s = compare_returns(returns, float_returns)
         result["rows"].append(dict(f, label=label, returns=returns.tolist(), statistics=s))
         print_row(label, s, f)

@@ -47,6 +47,13 @@ def test_a_killed_run_resumes_with_only_the_missing_episodes(tmp_path):
     assert untouched.calls == 0
 
 
+def test_workers_change_no_return(tmp_path):
+    log = EpisodeLog(tmp_path / "log.jsonl", HEADER)
+    parallel = logged_returns(log, "row", Policy(), ENV, SEEDS, STEPS, workers=2)
+    np.testing.assert_array_equal(parallel, episode_returns(Policy(), ENV, SEEDS, STEPS))
+    assert sorted(EpisodeLog(tmp_path / "log.jsonl", HEADER).returns("row")) == SEEDS  # every one logged
+
+
 def test_a_line_cut_off_by_a_kill_is_dropped(tmp_path):
     path = tmp_path / "log.jsonl"
     log = EpisodeLog(path, HEADER)
