@@ -104,3 +104,18 @@ def test_shipped_actors_on_a_hopper_episode_equal_xylosim(folder, hopper_obs):
     ours = run_blocks(netlist.layers, counts, record=True)
     assert_identical(ours, xylosim_trace(backend, counts), netlist.layers)
     assert all(s.any() for s in ours.spikes)  # every block fires
+
+
+def test_the_shipped_chip_sized_actor_on_a_hopper_episode_equals_xylosim(hopper_obs):
+    # the trained lisan-xylo actor within Xylo Audio 2's limits: bursts, both synapses
+    from lisan_deploy.training.actor_spec import spec_from_actor
+    from lisan_deploy.training.checkpoint import load_actor
+
+    actor, _ = load_actor("examples/hopper-lisan-xylo/actor.pt")
+    netlist = build_xylo_netlist(spec_from_actor(actor), 8, PROV, XYLO_AUDIO2)
+    obs = hopper_obs[:60]
+    counts = xylo_input(netlist, netlist.encoder.run(netlist.observation.run(obs)))
+    ours = run_blocks(netlist.layers, counts, record=True)
+    assert_identical(ours, xylosim_trace(XylosimBackend(netlist), counts), netlist.layers)
+    assert max(int(x.max()) for x in ours.spikes[:-1]) >= 2  # hidden neurons burst
+    assert all(s.any() for s in ours.spikes)  # every block fires
