@@ -135,3 +135,16 @@ def test_inspect_plot_of_many_episodes_shows_returns_as_bars_and_one_episode_in_
     shown = {len(line.get_xdata()) for line in actions.lines}
     assert shown and max(shown) <= min(DETAIL_STEPS, 30)  # one episode's steps, not every episode's
     assert not any(t.get_text().startswith("ep ") for t in actions.texts)  # no per-episode labels to overprint
+
+
+def test_a_learning_curves_long_title_stays_inside_the_figure(figures, tmp_path):
+    from lisan_deploy.training.train import write_curve_plot
+
+    title = "lisan-xylo on Hopper-v5, fine-tuned at 8 bits (distill; integer actor), seed 12"
+    history = [{"step": s, "eval_return": r, "eval_return_std": 10.0} for s, r in ((0, 5.0), (5000, 9.0))]
+    write_curve_plot(history, tmp_path / "curve.png", title)
+    (fig,) = figures
+    shown = fig.axes[0].title
+    assert shown.get_text().replace("\n", " ") == title
+    box, width = shown.get_window_extent(), fig.bbox.width
+    assert 0 <= box.x0 and box.x1 <= width, (box, width)

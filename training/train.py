@@ -25,6 +25,7 @@ import csv
 import dataclasses
 import io
 import math
+import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -446,7 +447,7 @@ def write_curve_plot(history: list[dict], path: Path, title: str) -> None:
     ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("evaluation return (mean ± std)")
-    ax.set_title(title)
+    ax.set_title("\n".join(textwrap.wrap(title, 52)))  # a fine-tune's title is longer than the plot is wide
     ax.grid(alpha=0.3)
     save_figure(fig, path, dpi=120)
 
