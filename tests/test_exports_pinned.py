@@ -36,6 +36,8 @@ CASES = {
     "popsan-halfcheetah-int8": ("popsan-halfcheetah-int8", ["--c"], 17),
     "hopper-dan-float": ("hopper-dan", [], 11),
     "hopper-lisan-float": ("hopper-lisan", [], 11),
+    "hopper-lisan-xylo": ("hopper-lisan-xylo", ["--target", "xylo"], 11),
+    "hopper-lisan-xylo-fine-tuned": ("hopper-lisan-xylo-int8", ["--target", "xylo"], 11),
 }
 HEX64 = re.compile(rb"[0-9a-f]{64}")
 
