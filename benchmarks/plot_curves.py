@@ -1,6 +1,6 @@
 """Learning curves of several runs on one plot (the shipped actors' comparison in examples/).
 
-    python benchmarks/plot_curves.py OUT.png LABEL=RUN_DIR/curve.csv [LABEL=... ...] [--until STEPS]
+    python benchmarks/plot_curves.py OUT.png LABEL=RUN_DIR/curve.csv [LABEL=... ...] [--until STEPS] [--force]
 
 Each curve is the evaluation return (mean of 10 deterministic episodes, shaded +- one std) that
 lisan-train writes to curve.csv; --until cuts every curve at a common step budget.
@@ -34,7 +34,10 @@ def main(argv=None) -> int:
     p.add_argument("curves", nargs="+", metavar="LABEL=CSV", help="a label and a curve.csv")
     p.add_argument("--until", type=int, default=None, help="cut every curve at this step")
     p.add_argument("--title", default="Hopper-v5, seed 0", help="plot title")
+    p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     args = p.parse_args(argv)
+    if Path(args.out).exists() and not args.force:
+        raise SystemExit(f"plot_curves: {args.out} exists: give --force to overwrite it, or another path")
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
     for item in args.curves:

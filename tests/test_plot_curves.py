@@ -34,3 +34,14 @@ def test_bad_arguments(tmp_path):
         plot_curves.main([str(tmp_path / "x.png"), f"a={a}", "--until", "5"])
     with pytest.raises(SystemExit):
         plot_curves.main([str(tmp_path / "x.png"), str(a)])  # no LABEL=
+
+
+def test_an_existing_plot_is_kept_unless_forced(tmp_path):
+    a = write_curve(tmp_path / "a.csv", [(10, 1.0, 0.5), (20, 3.0, 0.5)])
+    out = tmp_path / "mine.png"
+    out.write_bytes(b"a user's file")
+    with pytest.raises(SystemExit, match="exists: give --force"):
+        plot_curves.main([str(out), f"a={a}"])
+    assert out.read_bytes() == b"a user's file"
+    assert plot_curves.main([str(out), f"a={a}", "--force"]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
