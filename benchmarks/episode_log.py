@@ -84,37 +84,28 @@ def logged_returns(log: EpisodeLog | None, row: str, policy: Callable, env_id: s
     return np.asarray([done[s] for s in seeds])
 
 
-_JOB: tuple | None = None  # (policy, env_id, max_steps) of the forked workers; a fork inherits it
-_ENV = None                # each worker's environment
+_JOB: tuple | None = None  # (policy, env_id, max_steps) of the episodes to run; a forked worker inherits it
+_ENVS: dict = {}           # this process's environment per id, made once
 
 
 def _episodes(policy: Callable, env_id: str, seeds: list[int], max_steps: int, workers: int):
     """(seed, return) of every seed, as each episode ends."""
     global _JOB
+    _JOB = (policy, env_id, max_steps)  # a policy (an engine, xylosim's layer) need not pickle: forks copy it
     if workers <= 1 or len(seeds) <= 1:
-        from lisan_deploy.envs import make_env
-        from lisan_deploy.rollout import run_episode
-
-        env = make_env(env_id)
-        try:
-            for seed in seeds:
-                yield seed, run_episode(policy, env, seed, max_steps)[0]
-        finally:
-            env.close()
+        yield from map(_episode, seeds)
         return
     import multiprocessing
 
-    _JOB = (policy, env_id, max_steps)  # a policy (an engine, xylosim's layer) need not pickle: forks copy it
     with multiprocessing.get_context("fork").Pool(min(workers, len(seeds))) as pool:
-        yield from pool.imap_unordered(_episode_in_worker, seeds)
+        yield from pool.imap_unordered(_episode, seeds)
 
 
-def _episode_in_worker(seed: int) -> tuple[int, float]:
-    global _ENV
+def _episode(seed: int) -> tuple[int, float]:
     from lisan_deploy.envs import make_env
     from lisan_deploy.rollout import run_episode
 
     policy, env_id, max_steps = _JOB
-    if _ENV is None:
-        _ENV = make_env(env_id)
-    return seed, run_episode(policy, _ENV, seed, max_steps)[0]
+    if env_id not in _ENVS:
+        _ENVS[env_id] = make_env(env_id)
+    return seed, run_episode(policy, _ENVS[env_id], seed, max_steps)[0]

@@ -17,6 +17,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable from a checkout without installing
 
+from lisan_deploy.atomic import refuse_existing
+from lisan_deploy.errors import LisanError
 from lisan_deploy.plotting import pyplot, save_figure
 
 
@@ -36,8 +38,11 @@ def main(argv=None) -> int:
     p.add_argument("--title", default="Hopper-v5, seed 0", help="plot title")
     p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     args = p.parse_args(argv)
-    if Path(args.out).exists() and not args.force:
-        raise SystemExit(f"plot_curves: {args.out} exists: give --force to overwrite it, or another path")
+    if not args.force:
+        try:
+            refuse_existing(args.out)
+        except LisanError as exc:
+            raise SystemExit(f"plot_curves: {exc}") from None
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
     for item in args.curves:

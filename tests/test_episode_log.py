@@ -12,6 +12,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
+import episode_log
 from episode_log import EpisodeLog, logged_returns
 from lisan_deploy.rollout import episode_returns
 
@@ -84,12 +85,17 @@ def test_fidelity_started_again_reads_every_return_from_its_log(tmp_path, monkey
     first = json.loads(out.read_text())
     assert len(first["rows"]) == 1 and len(first["float_returns"]) == 2
 
-    def no_episodes(*_args, **_kwargs):
-        raise AssertionError("an episode ran again")
+    asked = []
 
-    monkeypatch.setattr("lisan_deploy.rollout.episode_returns", no_episodes)
+    def only_logged(policy, env_id, seeds, *rest):  # every row asks for its missing episodes: none
+        asked.append(list(seeds))
+        return real(policy, env_id, seeds, *rest)
+
+    real = episode_log._episodes
+    monkeypatch.setattr(episode_log, "_episodes", only_logged)
     out.unlink()
     assert fidelity.main(argv) == 0
     again = json.loads(out.read_text())
     assert again["float_returns"] == first["float_returns"]
     assert again["rows"][0]["returns"] == first["rows"][0]["returns"]
+    assert asked == [[], []]  # the float row and the 8-bit row, each with nothing left to run
